@@ -1,0 +1,140 @@
+"""Disturbance observers: estimate the user's joint torque τ_in from (θ, θ̇, τ_a).
+
+Both observers share one small interface: ``init(terms) -> state`` and
+``step(state, terms, tau_a, dt) -> (state, tau_hat)``, pure functions of immutable tuples.
+``tau_a`` is the brake torque the host believes was applied over the last sample interval.
+
+* ``NDO`` — the paper's nonlinear disturbance observer (eqs 2–5), Chen et al. 2000 structure:
+  p = c T θ̇, L = c T M⁻¹ with T the lower-triangular ones matrix; gain c in kg·m²/s.
+  Continuous error dynamics d(τ̂)/dt = L (τ_in − τ̂). Discretised by **backward (implicit)
+  Euler** in z, (I + dt L) z_k = z_{k−1} + dt L u_k: the continuous observer's error poles
+  −eig(L) have positive-real-part eigenvalues of L (T + Tᵀ ≻ 0, M ≻ 0), and backward Euler maps
+  every such pole inside the unit circle, so the update is stable at 1 kHz for every c > 0
+  (forward Euler diverges above c ≈ 0.16 here). Initialised with z = −p so that τ̂(0) = 0.
+* ``MomentumObserver`` — De Luca's generalized-momentum observer: p = M θ̇ and
+  ṗ = τ_a + τ_in + C_corᵀ θ̇ − G − c_d θ̇ (uses Ṁ = C_cor + C_corᵀ). Residual
+  r = K (p − p(0) − ∫(τ_a + C_corᵀθ̇ − G − c_d θ̇ + r) dt) has decoupled first-order dynamics
+  ṙ = K (τ_in − r), gain K in 1/s. The model part of the integral uses the trapezoid rule (the
+  brake torque is zero-order held, as applied); r is taken implicitly, stable for every K > 0.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+from . import mat3
+from .dynamics import JointTerms
+
+
+class Observer(Protocol):
+    name: str
+    gain: float
+
+    def init(self, terms: JointTerms) -> tuple: ...
+
+    def step(
+        self, state: tuple, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+    ) -> tuple[tuple, mat3.Vec3]: ...
+
+
+class NDOState(NamedTuple):
+    z: mat3.Vec3
+
+
+def _p_ndo(c: float, qd: mat3.Vec3) -> mat3.Vec3:
+    return (c * qd[0], c * (qd[0] + qd[1]), c * (qd[0] + qd[1] + qd[2]))
+
+
+class NDO:
+    """Nonlinear disturbance observer of the paper, gain c [kg·m²/s]."""
+
+    name = "ndo"
+
+    def __init__(self, gain: float) -> None:
+        if not gain > 0.0:
+            raise ValueError(f"NDO gain c must be > 0 kg·m²/s, got {gain}")
+        self.gain = float(gain)
+
+    def init(self, terms: JointTerms) -> NDOState:
+        p = _p_ndo(self.gain, terms.theta_dot)
+        return NDOState((-p[0], -p[1], -p[2]))
+
+    def step(
+        self, state: NDOState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+    ) -> tuple[NDOState, mat3.Vec3]:
+        c = self.gain
+        p = _p_ndo(c, terms.theta_dot)
+        Mi = mat3.inv(terms.M)
+        # L = c T M⁻¹: row i of T M⁻¹ is the sum of the first i+1 rows of M⁻¹
+        r0 = Mi[0:3]
+        r1 = (r0[0] + Mi[3], r0[1] + Mi[4], r0[2] + Mi[5])
+        r2 = (r1[0] + Mi[6], r1[1] + Mi[7], r1[2] + Mi[8])
+        L = tuple(c * v for v in (*r0, *r1, *r2))
+        u = (
+            terms.Cqd[0] + terms.G[0] - tau_a[0] - p[0],
+            terms.Cqd[1] + terms.G[1] - tau_a[1] - p[1],
+            terms.Cqd[2] + terms.G[2] - tau_a[2] - p[2],
+        )
+        Lu = mat3.matvec(L, u)
+        z = state.z
+        rhs = (z[0] + dt * Lu[0], z[1] + dt * Lu[1], z[2] + dt * Lu[2])
+        A = mat3.add_diag(mat3.scale(L, dt), 1.0)
+        zn = mat3.solve(A, rhs)
+        return NDOState(zn), (zn[0] + p[0], zn[1] + p[1], zn[2] + p[2])
+
+
+class MomentumState(NamedTuple):
+    S: mat3.Vec3  # p(0) + ∫(β + r) dt
+    r: mat3.Vec3
+    beta_model: mat3.Vec3  # C_corᵀθ̇ − G − c_d θ̇ at the previous sample
+
+
+class MomentumObserver:
+    """De Luca generalized-momentum observer, gain K [1/s]."""
+
+    name = "momentum"
+
+    def __init__(self, gain: float, c_d: float) -> None:
+        if not gain > 0.0:
+            raise ValueError(f"momentum observer gain K must be > 0 1/s, got {gain}")
+        self.gain = float(gain)
+        self.c_d = float(c_d)
+
+    def _beta(self, terms: JointTerms) -> mat3.Vec3:
+        b, G, qd, cd = terms.CcorT_qd, terms.G, terms.theta_dot, self.c_d
+        return (b[0] - G[0] - cd * qd[0], b[1] - G[1] - cd * qd[1], b[2] - G[2] - cd * qd[2])
+
+    def init(self, terms: JointTerms) -> MomentumState:
+        return MomentumState(mat3.matvec(terms.M, terms.theta_dot), (0.0, 0.0, 0.0),
+                             self._beta(terms))
+
+    def step(
+        self, state: MomentumState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+    ) -> tuple[MomentumState, mat3.Vec3]:
+        K = self.gain
+        p = mat3.matvec(terms.M, terms.theta_dot)
+        bm = self._beta(terms)
+        bp = state.beta_model
+        inc = (
+            dt * (tau_a[0] + 0.5 * (bm[0] + bp[0])),
+            dt * (tau_a[1] + 0.5 * (bm[1] + bp[1])),
+            dt * (tau_a[2] + 0.5 * (bm[2] + bp[2])),
+        )
+        S = state.S
+        k = K / (1.0 + K * dt)
+        r = (
+            k * (p[0] - S[0] - inc[0]),
+            k * (p[1] - S[1] - inc[1]),
+            k * (p[2] - S[2] - inc[2]),
+        )
+        Sn = (S[0] + inc[0] + dt * r[0], S[1] + inc[1] + dt * r[1], S[2] + inc[2] + dt * r[2])
+        return MomentumState(Sn, r, bm), r
+
+
+def make_observer(kind: str, gain: float, c_d: float) -> Observer:
+    """Observer by name: ``ndo`` (gain c [kg·m²/s]) or ``momentum`` (gain K [1/s])."""
+    if kind == "ndo":
+        return NDO(gain)
+    if kind == "momentum":
+        return MomentumObserver(gain, c_d)
+    raise ValueError(f"unknown observer {kind!r}: expected 'ndo' or 'momentum'")
