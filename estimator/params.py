@@ -17,6 +17,8 @@ Defaults that the paper does not give (documented, configurable):
 
 * ``brake_max_torque`` 0.25 N·m: a small particle brake (Placid B2-class, ≈ 2 lb·in), enough to
   render the paper's largest desired force (≈ 5 N) through J⁻ᵀ ≈ 0.03 m/rad.
+* ``brake_max_current`` 0.5 A: coil current at which the brake gives ``brake_max_torque`` (the
+  host's ideal linear map is τ = brake_max_torque · I / brake_max_current).
 * ``encoder_bits`` 14 (16384 counts per revolution).
 * ``gravity`` (0, 0, 9.81) m/s² in world coordinates: the paper's G(θ) signs correspond to the
   device z axis pointing along gravity. Scenarios switch it off, as the paper does.
@@ -54,6 +56,7 @@ class DeviceParams:
     c_d: float = 0.01  # brake viscous damping [N·m·s/rad]
     # Defaults not in the paper
     brake_max_torque: float = 0.25  # [N·m]
+    brake_max_current: float = 0.5  # [A]
     encoder_bits: int = 14
     gravity: tuple[float, float, float] = field(default=(0.0, 0.0, 9.81))  # [m/s²], world frame
 
