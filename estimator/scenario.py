@@ -10,7 +10,7 @@ A scenario file is TOML with one ``[[scenario]]`` table per scenario::
     force.z = [{ type = "square", amplitude = 0.4, frequency = 1.0 }]   # operator profile [N]
     desired.z = [{ type = "sine", amplitude = 0.1, frequency = 1.0 }]   # desired force [N]
     hand = { stiffness = 400.0, damping = 2.0 }   # hand impedance to `rest` (default: start)
-    observer = { ndo_gain = 0.01, ndo_best_gain = 0.1, momentum_gain = 500.0 }
+    observer = { ndo_gain = 0.02, ndo_best_gain = 0.4, momentum_gain = 5000.0 }
     hysteresis = false
 
 Waveform types: sine (amplitude, frequency, phase, offset), square (same), multisine
@@ -37,9 +37,9 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class ObserverGains:
-    ndo_gain: float = 0.01  # c [kg·m²/s], paper-like
-    ndo_best_gain: float = 0.1  # c [kg·m²/s]
-    momentum_gain: float = 500.0  # K [1/s]
+    ndo_gain: float = 0.02  # c [kg·m²/s], paper-like
+    ndo_best_gain: float = 0.4  # c [kg·m²/s]
+    momentum_gain: float = 5000.0  # K [1/s]
 
 
 @dataclass(frozen=True)

@@ -131,7 +131,11 @@ class Profile3:
         return (self.x(t), self.y(t), self.z(t))
 
     def edges(self, duration: float) -> list[float]:
-        return sorted(set(self.x.edges(duration) + self.y.edges(duration) + self.z.edges(duration)))
+        """Discontinuities in [0, duration]; t = 0 counts when the force jumps from rest."""
+        out = set(self.x.edges(duration) + self.y.edges(duration) + self.z.edges(duration))
+        if any(v != 0.0 for v in self(0.0)):
+            out.add(0.0)
+        return sorted(out)
 
     @property
     def is_zero(self) -> bool:

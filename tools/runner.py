@@ -70,7 +70,7 @@ def run_scenario(
     params = params or scenario_params(scn)
     obs = observer or observer_for(scn, estimator, params)
     dt = scn.dt
-    n = int(round(scn.duration / dt)) + 1
+    n = int(round(scn.duration / dt))  # samples at t = 0, dt, …, duration − dt
     plant = Plant(params, scn.start, substeps=scn.plant_substeps)
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
