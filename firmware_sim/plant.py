@@ -26,6 +26,9 @@ from estimator.params import DeviceParams
 from .operator import Operator
 
 ZERO3: mat3.Vec3 = (0.0, 0.0, 0.0)
+#: the profile at a step's end is taken as its left limit, so a force jump that lies on the step
+#: grid (square-wave edges on the 1 kHz samples) falls between two steps, not inside one [s]
+LEFT_LIMIT = 1e-7
 
 
 @dataclass
@@ -110,15 +113,14 @@ class Plant:
         h = dt / self.substeps
         t, x, v = self.state.t, self.state.x, self.state.xdot
         prof, K, B, rest = operator.profile, operator.K, operator.B, operator.rest
-        f1 = prof(t)
         for _ in range(self.substeps):
+            f1 = prof(t)
             f2 = prof(t + 0.5 * h)
-            f4 = prof(t + h)
+            f4 = prof(t + h - LEFT_LIMIT)
             st, x, v = rk4_step(x, v, h, f1, f2, f4, K, B, rest, tau_b, self.P, self.kin.G)
             if st != OK:
                 raise WorkspaceError(f"plant left the workspace during t = {t:.4f} s (x = {x} m)")
             t += h
-            f1 = f4
         self._pose = self._check(x, t)
         self.state = PlantState(t, x, v)
         return self.state

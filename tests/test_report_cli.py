@@ -1,0 +1,55 @@
+import json
+import subprocess
+import sys
+
+from tools.cli import main
+
+
+def test_report_json_contract_and_plots(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = main(["report", "--scenarios", "1", "--json", str(out), "--plots", str(tmp_path / "p"), "--quiet"])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["realtime_factor"] > 0
+    rows = doc["rows"]
+    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum"]
+    for r in rows:
+        assert r["scenario"] == 1 and r["gain"] > 0
+        for k in ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct"):
+            assert r[k] >= 0 and k in r["paper"] and k in r["edges_excluded"]
+        assert r["edges_excluded"]["mean_direction_error_deg"] <= r["mean_direction_error_deg"]
+    assert (tmp_path / "p" / "scenario_1.png").stat().st_size > 10_000
+    text = capsys.readouterr().out
+    assert "1.46" in text and "momentum" in text  # the paper's value is printed beside ours
+
+
+def test_report_runs_a_user_scenario_file(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[[scenario]]\nid = "mine"\nduration = 0.3\n'
+                 'force.z = [{ type = "sine", amplitude = 0.5, frequency = 2.0 }]\n')
+    out = tmp_path / "r.json"
+    assert main(["report", "--scenario-file", str(f), "--json", str(out), "--quiet",
+                 "--estimators", "momentum"]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["scenario"] == "mine" and "paper" not in row
+
+
+def test_bad_scenario_file_gives_one_clear_error_line(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[[scenario]]\nid = 1\nduration = 1.0\nforce.z = [{ type = "sine", amplitud = 1.0 }]\n')
+    p = subprocess.run([sys.executable, "-m", "tools.cli", "report", "--scenario-file", str(f)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "amplitud" in lines[0]
+
+
+def test_unknown_builtin_scenario_is_rejected():
+    assert main(["report", "--scenarios", "99", "--quiet"]) == 2
+
+
+def test_bench_offline_writes_realtime_factor(tmp_path):
+    out = tmp_path / "b.json"
+    assert main(["bench", "offline", "--json", str(out), "--repeats", "1", "--scenario", "1"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["realtime_factor"] > 1.0  # loose: the ≥ 10× target is checked by the benchmark itself
