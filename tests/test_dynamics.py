@@ -121,7 +121,7 @@ def test_energy_balance_with_input_and_brakes():
     dt = 1e-3
     E0 = plant.kinetic_energy()
     power = []
-    for k in range(400):
+    for _ in range(400):
         _, qd = plant.joint_state()
         F = op.force(plant.state.t, plant.state.x, plant.state.xdot)
         power.append(np.dot(F, plant.state.xdot) + np.dot(tau_b, qd) - p.c_d * np.dot(qd, qd))

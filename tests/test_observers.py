@@ -10,7 +10,10 @@ from firmware_sim.plant import Plant
 F_CONST = (0.3, -0.2, 0.6)
 
 
-def _run_constant_force(observer, T=0.3, params=PAPER.without_gravity(), F=F_CONST):
+NO_GRAVITY = PAPER.without_gravity()
+
+
+def _run_constant_force(observer, T=0.3, params=NO_GRAVITY, F=F_CONST):
     plant = Plant(params, (0.0, 0.0, 0.11))
     op = Operator(lambda t: F)
     step = ControlStep(params, observer)

@@ -12,7 +12,8 @@ duration = 0.5
 start = [0.0, 0.01, 0.115]
 force.x = [{ type = "sine", amplitude = 1.0, frequency = 2.0 },
            { type = "multisine", amplitudes = [0.2, 0.1], frequencies = [3.0, 7.0] }]
-force.z = [{ type = "step", amplitude = 0.5, time = 0.1 }, { type = "ramp-in", amplitude = 0.2, duration = 0.2 }]
+force.z = [{ type = "step", amplitude = 0.5, time = 0.1 },
+           { type = "ramp-in", amplitude = 0.2, duration = 0.2 }]
 hand = { stiffness = 100.0, damping = 1.0 }
 observer = { momentum_gain = 800.0 }
 """
