@@ -1,0 +1,219 @@
+"""Emulated brake-current node: validates BRAKE_CMD frames, drives the brake model, watchdog.
+
+Validation of a frame on the node's BRAKE_CMD ID (standard 11-bit), in this order — the first
+failure is the reason it is counted under, and a rejected frame is never applied:
+
+``dlc``       not 8 data bytes (a remote frame counts here too)
+``checksum``  CRC-8 mismatch                      (both from ``decode_brake_cmd``)
+``range``     a current above the wire maximum
+``stale``     counter not ahead of the last accepted one by 1..127 (``counter_is_fresh``)
+
+While the node boots (its first ``boot_samples`` ≥ 1 samples after a (re)boot) or after a latched
+fault, commands are ``ignored`` (counted separately, not as rejected), like a CANopen node outside
+its operational state.
+
+**Watchdog** (sample based, so it is exact in lockstep): a command accepted while the node is at
+sample n arms it; at sample j the node applies the held setpoint while j − n < W and zero currents
+from j − n = W on (W = ``watchdog_samples``, 5 = 5 ms at 1 kHz). So with the last command at
+sample k, the currents are zero from sample k + W on; FAULT_WATCHDOG is set, the watchdog state is
+EXPIRED and the heartbeat says FAULT (sent at once). The next accepted command recovers: applied in
+the same sample, state OPERATIONAL again. On expiry the counter history is forgotten so that a
+restarted host (counter from 0) is accepted; a frame delayed by more than W samples could therefore
+be accepted once — acceptable, it carries a valid checksum and is superseded at the next sample.
+
+Setpoints above the node's ``brake_max_current`` (but within the wire range) are accepted and
+clipped by the coil driver, with FAULT_OVERCURRENT set in BRAKE_STATUS while it lasts.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from driver.protocol import (
+    FAULT_OVERCURRENT,
+    FAULT_REJECTED,
+    FAULT_WATCHDOG,
+    NODE_BOOT,
+    NODE_FAULT,
+    NODE_OPERATIONAL,
+    WATCHDOG_EXPIRED,
+    WATCHDOG_OK,
+    WATCHDOG_WAITING,
+    BrakeStatus,
+    FrameError,
+    Heartbeat,
+    NodeIds,
+    counter_is_fresh,
+    decode_brake_cmd,
+    encode_brake_status,
+    encode_heartbeat,
+)
+from estimator.params import PAPER, DeviceParams
+
+from .encoder_node import FW_VERSION, Frame
+
+Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+#: rejection reasons, in the order they are checked
+REASONS = ("dlc", "checksum", "range", "stale")
+
+
+class BrakeModel(Protocol):
+    """Coil current → brake torque magnitude (the Preisach brake in firmware_sim/brake.py fits this)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, currents: Vec3, dt: float) -> Vec3:
+        """Torque magnitudes [N·m] ≥ 0 over the next ``dt`` for the coil currents [A]."""
+        ...
+
+
+class LinearBrake:
+    """Ideal brake: τ = brake_max_torque · I / brake_max_current, clipped to [0, brake_max_torque]."""
+
+    def __init__(self, params: DeviceParams = PAPER) -> None:
+        if not params.brake_max_current > 0 or not params.brake_max_torque >= 0:
+            raise ValueError("LinearBrake needs brake_max_current > 0 and brake_max_torque ≥ 0")
+        self.gain = params.brake_max_torque / params.brake_max_current  # [N·m/A]
+        self.max = params.brake_max_torque
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, currents: Vec3, dt: float) -> Vec3:
+        k, m = self.gain, self.max
+        return (min(max(k * currents[0], 0.0), m), min(max(k * currents[1], 0.0), m),
+                min(max(k * currents[2], 0.0), m))
+
+
+class BrakeNode:
+    def __init__(self, ids: NodeIds | None = None, params: DeviceParams = PAPER,
+                 brake: BrakeModel | None = None, watchdog_samples: int = 5, boot_samples: int = 10,
+                 status_every: int = 10, hb_every: int = 100, fw: tuple[int, int, int] = FW_VERSION) -> None:
+        w = watchdog_samples
+        if isinstance(w, bool) or not isinstance(w, int) or w < 1:
+            raise ValueError(f"watchdog must be ≥ 1 sample, got {watchdog_samples!r}")
+        if boot_samples < 1 or status_every < 1 or hb_every < 1:
+            raise ValueError("boot_samples, status_every and hb_every must be ≥ 1")
+        self.ids = ids or NodeIds()
+        self.max_current = float(params.brake_max_current)
+        self.brake = brake if brake is not None else LinearBrake(params)
+        self.W = watchdog_samples
+        self.boot_samples = int(boot_samples)
+        self.status_every = int(status_every)
+        self.hb_every = int(hb_every)
+        self.fw = fw
+        self.rejected = dict.fromkeys(REASONS, 0)
+        self.accepted = 0
+        self.ignored = 0
+        self.trips = 0
+        self.reboots = -1
+        self.reboot()
+
+    # ------------------------------------------------------------------ life cycle
+    def reboot(self) -> None:
+        """Power-cycle: zero currents, forget setpoint and counter, BOOT; counters since boot reset."""
+        self.brake.reset()
+        self.n = 0
+        self.state = NODE_BOOT
+        self.latched = False
+        self.setpoint: Vec3 = ZERO3
+        self.currents: Vec3 = ZERO3  # applied in the last sample
+        self.last_counter: int | None = None
+        self.last_valid: int | None = None
+        self.watchdog = WATCHDOG_WAITING
+        self.rejected_total = 0  # since boot (the heartbeat's count)
+        self._rejected_since_status = False
+        self._announce = True
+        self.reboots += 1
+
+    def fault(self) -> None:
+        """Latched fault (the device is broken, e.g. the plant left the workspace): zero until reboot."""
+        self.latched = True
+        if self.state != NODE_FAULT:
+            self.state = NODE_FAULT
+            self._announce = True
+
+    # ------------------------------------------------------------------ frames in
+    def handle_frame(self, arbitration_id: int, data: bytes | bytearray, is_remote: bool = False,
+                     is_extended: bool = False) -> str:
+        """Validate one received frame; returns "ok", a reason from REASONS, "ignored" or "other"."""
+        if arbitration_id != self.ids.brake_cmd or is_extended:
+            return "other"
+        if self.n < self.boot_samples or self.latched:
+            self.ignored += 1
+            return "ignored"
+        if is_remote:
+            reason = "dlc"
+        else:
+            try:
+                cmd = decode_brake_cmd(bytes(data))
+            except FrameError as err:
+                reason = err.reason
+            else:
+                if counter_is_fresh(self.last_counter, cmd.counter):
+                    self.setpoint = cmd.currents
+                    self.last_counter = cmd.counter
+                    self.last_valid = self.n
+                    self.accepted += 1
+                    return "ok"
+                reason = "stale"
+        self.rejected[reason] += 1
+        self.rejected_total += 1
+        self._rejected_since_status = True
+        return reason
+
+    # ------------------------------------------------------------------ one sample
+    def tick(self, dt: float) -> tuple[Vec3, Vec3, list[Frame]]:
+        """Sample n: watchdog, coil currents, brake torque. Returns (currents [A], |τ| [N·m], frames)."""
+        if self.state == NODE_BOOT and self.n >= self.boot_samples:
+            self._set_state(NODE_OPERATIONAL)
+        if self.latched or self.last_valid is None:
+            cur = ZERO3
+        elif self.n - self.last_valid >= self.W:
+            if self.watchdog != WATCHDOG_EXPIRED:
+                self.watchdog = WATCHDOG_EXPIRED
+                self.trips += 1
+                self.last_counter = None
+                self._set_state(NODE_FAULT)
+            cur = ZERO3
+        else:
+            if self.watchdog == WATCHDOG_EXPIRED:
+                self._set_state(NODE_OPERATIONAL)
+            self.watchdog = WATCHDOG_OK
+            m = self.max_current
+            sp = self.setpoint
+            cur = (min(sp[0], m), min(sp[1], m), min(sp[2], m))
+        self.currents = cur
+        torque = self.brake.step(cur, dt)
+        out: list[Frame] = []
+        if self.n % self.status_every == 0:
+            out.append((self.ids.brake_status, encode_brake_status(self.status())))
+            self._rejected_since_status = False
+        if self._announce or self.n % self.hb_every == 0:
+            out.append(self.heartbeat())
+            self._announce = False
+        self.n += 1
+        return cur, torque, out
+
+    def _set_state(self, state: int) -> None:
+        if self.state != state:
+            self.state = state
+            self._announce = True
+
+    def status(self) -> BrakeStatus:
+        f = 0
+        if self.watchdog == WATCHDOG_EXPIRED:
+            f |= FAULT_WATCHDOG
+        if self._rejected_since_status:
+            f |= FAULT_REJECTED
+        if not self.latched and self.watchdog == WATCHDOG_OK and max(self.setpoint) > self.max_current:
+            f |= FAULT_OVERCURRENT
+        return BrakeStatus(self.currents, f, self.watchdog)
+
+    def heartbeat(self) -> Frame:
+        return self.ids.heartbeat_brake, encode_heartbeat(Heartbeat(self.state, self.fw, self.rejected_total))
+
+    def counters(self) -> dict:
+        return {"accepted": self.accepted, "ignored": self.ignored, "watchdog_trips": self.trips,
+                "reboots": self.reboots, **{f"rejected_{r}": n for r, n in self.rejected.items()}}
