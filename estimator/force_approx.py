@@ -64,7 +64,8 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
 
     Enumerates the 27 patterns (lower / upper / free per variable). For a pattern, the free
     variables solve Q_FF τ_F = c_F − Q_FB τ_B (Q = AᵀA, c = Aᵀb); written as one 3×3 system whose
-    fixed rows are identity rows, so every pattern is the same Cramer solve. Infeasible or
+    fixed rows are identity rows, so every pattern is the same Cramer solve (plus one refinement
+    step). Infeasible or
     singular patterns are skipped; the cheapest feasible candidate is the optimum.
     """
     Q = mat3.AtA(A)
@@ -102,11 +103,20 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
         d = mat3.det(Rt)
         if not abs(d) > _SING * hadamard:
             continue
-        t = mat3.solve(Rt, (r[0], r[1], r[2]))
+        Ri = mat3.inv(Rt)
+        t = mat3.matvec(Ri, (r[0], r[1], r[2]))
+        # one step of refinement with the residual from A itself (corrected semi-normal
+        # equations): brings the error from cond(A)² ε down to about cond(A) ε
+        e = mat3.matvec(A, t)
+        g = mat3.matTvec(A, (b[0] - e[0], b[1] - e[1], b[2] - e[2]))
+        dt = mat3.matvec(Ri, (g[0] if free[0] else 0.0, g[1] if free[1] else 0.0,
+                              g[2] if free[2] else 0.0))
         ok = True
-        tc = [t[0], t[1], t[2]]
+        tc = [t[0] + dt[0], t[1] + dt[1], t[2] + dt[2]]
         for i in range(3):
-            if free[i]:
+            if not free[i]:
+                tc[i] = v[i]  # exactly on its bound (the inverse's identity rows may round)
+            else:
                 tol = _FEAS * max(abs(lo[i]), abs(hi[i]), 1e-300)
                 if not (lo[i] - tol <= tc[i] <= hi[i] + tol):
                     ok = False
