@@ -15,6 +15,7 @@ import sys
 SUBCOMMANDS = {
     "report": "tools.report",
     "bench": "tools.bench",
+    "hub": "driver.hub",
 }
 
 
