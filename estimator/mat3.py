@@ -125,3 +125,23 @@ def norm(u: Sequence[float]) -> float:
 
 
 IDENTITY: Mat3 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+@njit
+def solve_masked(A: Sequence[float], b: Sequence[float], m0: bool, m1: bool, m2: bool) -> Vec3:
+    """Solve A_SS y_S = b_S on the index set S = {i : m_i}; y_i = 0 outside S.
+
+    Rows and columns outside S are replaced by identity ones, so one 3×3 solve serves every S.
+    """
+    m = (m0, m1, m2)
+    R = [0.0] * 9
+    r = [0.0, 0.0, 0.0]
+    for i in range(3):
+        r[i] = b[i] if m[i] else 0.0
+        for j in range(3):
+            if m[i] and m[j]:
+                R[3 * i + j] = A[3 * i + j]
+            elif i == j:
+                R[3 * i + j] = 1.0
+    Rt = (R[0], R[1], R[2], R[3], R[4], R[5], R[6], R[7], R[8])
+    return matvec(inv(Rt), (r[0], r[1], r[2]))

@@ -19,3 +19,17 @@ def test_mat3_matches_numpy():
         assert np.allclose(mat3.solve(fa, fv), np.linalg.solve(A, v), rtol=1e-8, atol=1e-8)
         assert np.allclose(np.reshape(mat3.transpose(fa), (3, 3)), A.T)
         assert np.allclose(np.reshape(mat3.add_diag(fa, 2.5), (3, 3)), A + 2.5 * np.eye(3))
+
+
+def test_solve_masked_matches_reduced_numpy_solve():
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        A = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+        b = rng.normal(size=3)
+        for mask in [(1, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 1), (0, 0, 0)]:
+            S = [i for i in range(3) if mask[i]]
+            y = np.zeros(3)
+            if S:
+                y[S] = np.linalg.solve(A[np.ix_(S, S)], b[S])
+            got = mat3.solve_masked(tuple(A.ravel()), tuple(b), *map(bool, mask))
+            assert np.allclose(got, y)
