@@ -189,3 +189,14 @@ def test_controller_cost_is_small():
         CTRL(*args)
     assert (time.perf_counter() - t0) / 2000 < 1e-3
     assert mat3.norm(CTRL(*args)) > 0.0
+
+
+def test_bench_runs_and_reports_percentiles():
+    from argparse import Namespace
+
+    from tools.bench_controller import run
+
+    res = run(Namespace(calls=300, states=20, seed=1))
+    c = res["controller"]
+    assert c["calls"] == 300 and 0 < c["median_us"] <= c["p99_us"] <= c["max_us"]
+    assert res["scipy_lsq_linear_bvls"]["calls"] == 300
