@@ -17,6 +17,7 @@ from pathlib import Path
 #: bench name -> (module:function, one-line help)
 BENCHES = {
     "offline": ("tools.bench_offline:run", "offline pipeline (plant + observers [+ brakes + controller])"),
+    "controller": ("tools.bench_controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
 }
 
 
