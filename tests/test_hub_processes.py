@@ -15,6 +15,7 @@ import can
 
 N = 2000
 ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}  # can.logger's "Connected to" line must not sit in a buffer
 
 # Uses nothing of the project: only the stock python-can client.
 PEER = r"""
@@ -69,7 +70,7 @@ def expected(tag: int) -> list[list]:
 
 def start_hub() -> tuple[subprocess.Popen, int]:
     hub = subprocess.Popen([sys.executable, "-m", "tools.cli", "hub", "--port", "0"], cwd=ROOT,
-                           stdout=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, text=True, env=ENV)
     assert hub.stdout is not None
     line = hub.stdout.readline()
     m = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
@@ -85,11 +86,11 @@ def test_two_processes_both_directions_with_can_logger(tmp_path: Path) -> None:
         logger = subprocess.Popen(
             [sys.executable, "-m", "can.logger", "-i", "socketcand", "-c", "vcan0", "-f", str(log_file),
              "--bus-kwargs", "host=127.0.0.1", f"port={port}"],
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
         procs.append(logger)
         assert logger.stdout is not None and logger.stdout.readline().startswith("Connected to")
         peers = {role: subprocess.Popen([sys.executable, "-c", PEER, role, str(port), str(N)],
-                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=ENV)
                  for role in "AB"}
         procs += peers.values()
         for p in peers.values():
@@ -127,7 +128,7 @@ def test_hub_cli_refuses_busy_port() -> None:
     hub, port = start_hub()
     try:
         second = subprocess.run([sys.executable, "-m", "tools.cli", "hub", "--port", str(port)], cwd=ROOT,
-                                capture_output=True, text=True, timeout=30, env=os.environ.copy())
+                                capture_output=True, text=True, timeout=30, env=ENV)
         assert second.returncode == 1 and f"127.0.0.1:{port}" in second.stdout
     finally:
         hub.send_signal(signal.SIGINT)
