@@ -77,8 +77,9 @@ def test_coil_lag_step_response():
         analytic = i0 * (1.0 - np.exp(-times / tau))
         np.testing.assert_allclose(cur[:, 1], analytic, rtol=0, atol=1e-12)
         # the 63 % point lies at t = τ
-        k = int(np.argmax(cur[:, 0] >= (1 - math.exp(-1)) * i0))
-        assert tau - 1e-9 <= times[k] < tau + DT
+        k = int(np.argmin(np.abs(times - tau)))
+        assert times[k] == pytest.approx(tau, abs=1e-12)
+        assert cur[k, 0] == pytest.approx((1.0 - math.exp(-1.0)) * i0, abs=1e-9)
         if not hyst:
             d = brake.config.drag_torque
             np.testing.assert_allclose(np.array(torque)[:, 2], d + (TMAX - d) * analytic / IMAX, atol=1e-12)
