@@ -200,3 +200,20 @@ def test_bench_runs_and_reports_percentiles():
     c = res["controller"]
     assert c["calls"] == 300 and 0 < c["median_us"] <= c["p99_us"] <= c["max_us"]
     assert res["scipy_lsq_linear_bvls"]["calls"] == 300
+
+
+def test_still_device_output_depends_on_the_user_force():
+    """At rest only the user force says which way the joints will move (sensor vs estimate)."""
+    terms = state((0.005, 0.01, 0.115), (0.0, 0.0, 0.0))
+    F_d = (0.5, -1.0, 2.0)
+    F = (1.0, 0.5, -3.0)
+    F_neg = (-1.0, -0.5, 3.0)
+    lo, hi = CTRL.box(terms, user_torque(terms, F))
+    lo2, hi2 = CTRL.box(terms, user_torque(terms, F_neg))
+    np.testing.assert_array_equal(lo, -np.array(hi2))  # mirrored boxes
+    a = CTRL(terms, F, F_d, user_torque(terms, F))
+    b = CTRL(terms, F_neg, F_d, user_torque(terms, F_neg))
+    assert not np.allclose(displayed_force(terms.J, a), displayed_force(terms.J, b))
+    # a negligible push (below a_ε in every joint) leaves the brakes free to hold either way
+    lo3, hi3 = CTRL.box(terms, user_torque(terms, (1e-6, 0.0, 0.0)))
+    assert lo3 == (-TMAX,) * 3 and hi3 == (TMAX,) * 3
