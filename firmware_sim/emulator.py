@@ -46,6 +46,7 @@ log = logging.getLogger("firmware_sim.emulator")
 
 Vec3 = tuple[float, float, float]
 _TRUTH_MAX = 32.767  # N, the TRUTH frame's range
+_MAX_BLOCK = 0.05  # s; longest blocking receive, so stop() is seen promptly
 
 
 def brake_joint_torque(theta_dot: Vec3, u: Vec3) -> Vec3:
@@ -192,6 +193,8 @@ class Emulator:
             done = 0
             while not stop.is_set() and (n is None or done < n):
                 wait(poll)
+                if stop.is_set():
+                    break
                 tick()
                 done += 1
         except BaseException as err:  # a crash must not vanish with the thread
@@ -312,11 +315,13 @@ class Emulator:
     def _poll(self, timeout: float) -> bool:
         """Receive and handle frames for up to ``timeout`` s; return at the first BRAKE_CMD (True)."""
         end = time.perf_counter() + timeout
-        rx, recv = self.faults.rx, self.bus.recv
+        rx, recv, stop = self.faults.rx, self.bus.recv, self._stop
         while True:
             if self._release_due():
                 return True
-            left = end - time.perf_counter()
+            if stop.is_set():
+                return True  # ends a lockstep wait at once; _run checks the flag
+            left = min(end - time.perf_counter(), _MAX_BLOCK)
             if self.realtime:
                 nr = self.faults.next_release()
                 if nr is not None:
