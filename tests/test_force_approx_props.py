@@ -214,6 +214,8 @@ def test_still_device_output_depends_on_the_user_force():
     a = CTRL(terms, F, F_d, user_torque(terms, F))
     b = CTRL(terms, F_neg, F_d, user_torque(terms, F_neg))
     assert not np.allclose(displayed_force(terms.J, a), displayed_force(terms.J, b))
-    # a negligible push (below a_ε in every joint) leaves the brakes free to hold either way
-    lo3, hi3 = CTRL.box(terms, user_torque(terms, (1e-6, 0.0, 0.0)))
+    # a hand that just holds the handle's weight (net push below a_ε in every joint) leaves
+    # the brakes free to hold either way
+    hold = np.array(terms.G) + np.array(user_torque(terms, (1e-6, 0.0, 0.0)))
+    lo3, hi3 = CTRL.box(terms, tuple(hold))
     assert lo3 == (-TMAX,) * 3 and hi3 == (TMAX,) * 3
