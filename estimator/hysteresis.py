@@ -69,7 +69,7 @@ class LinearBrakeMap:
 # Excitation sweeps (designed by the host)
 
 
-def _ramps(points: ArrayLike, rate: float, dt: float, hold: int = 5) -> NDArray[np.float64]:
+def ramp_path(points: ArrayLike, rate: float, dt: float, hold: int = 5) -> NDArray[np.float64]:
     """Piecewise-linear path through ``points`` at |di/dt| = rate [A/s], sampled every dt."""
     if rate <= 0.0 or dt <= 0.0:
         raise ValueError(f"sweep needs rate > 0 and dt > 0, got rate={rate}, dt={dt}")
@@ -87,7 +87,7 @@ def sweep_forc(i_max: float, levels: int = 24, rate: float = 0.25, dt: float = 1
     pts = [0.0]
     for m in range(1, levels + 1):
         pts += [m / levels * i_max, 0.0]
-    return _ramps(pts, rate, dt)
+    return ramp_path(pts, rate, dt)
 
 
 def sweep_validation(i_max: float, reversals: int = 30, rate: float = 0.25, dt: float = 1e-3,
@@ -101,7 +101,7 @@ def sweep_validation(i_max: float, reversals: int = 30, rate: float = 0.25, dt: 
         nxt = rng.uniform(last, i_max) if up else rng.uniform(0.0, last)
         pts.append(float(nxt))
     pts.append(0.0)
-    return _ramps(pts, rate, dt)
+    return ramp_path(pts, rate, dt)
 
 
 def sweep_steps(i_max: float, dt: float = 1e-3, hold: float = 0.25) -> NDArray:

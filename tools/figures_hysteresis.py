@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.hysteresis import _ramps
+from estimator.hysteresis import ramp_path
 from estimator.params import PAPER, DeviceParams
 from firmware_sim.brake import BrakeConfig, ParticleBrake
 
@@ -31,8 +31,8 @@ def loop_data(params: DeviceParams = PAPER, config: BrakeConfig | None = None,
     out = {}
     for name, (history, drawn) in paths.items():
         brake.reset()
-        brake.run(_ramps(np.asarray(history) * imax, rate * imax, dt, hold=1), dt)
-        cmd = _ramps(np.asarray(drawn) * imax, rate * imax, dt, hold=1)
+        brake.run(ramp_path(np.asarray(history) * imax, rate * imax, dt, hold=1), dt)
+        cmd = ramp_path(np.asarray(drawn) * imax, rate * imax, dt, hold=1)
         cur = np.empty_like(cmd)
         tq = np.empty_like(cmd)
         for k, c in enumerate(cmd):
