@@ -28,7 +28,20 @@ brake still only dissipates — its torque direction is set by the motion.
 
 The user torque τ_in is an argument, so the caller chooses the observer's estimate (sensorless)
 or the true force (the paper's "force sensor" baseline, Fig. 5): ``compare_inputs`` runs both on
-the same state.
+the same state. While every joint moves, τ* does not depend on the user force at all (only the
+still joints' intervals use it), so the two differ only where joints stick — or through a scene
+whose F_d depends on the user force (surface mode).
+
+Scenes (``estimator.scenes``) need the pose: a scene is a pure ``(t, x, ẋ, F_user) -> (F_d, S)``
+and the controller takes the weight as an optional fifth argument. Wiring into ControlStep (the
+step already has x and J⁻¹θ̇ before the controller runs)::
+
+    if self.scene is not None:
+        F_d, S = self.scene(meas.t, x, mat3.matvec(terms.Jinv, qd), F_hat)
+    tau_cmd = self.controller(terms, F_hat, F_d, tau_hat, S)     # S = None without a scene
+
+so Telemetry.F_d records the scene's desired force. ``scene_control`` is the same cycle as a
+function, for runners that do not go through ControlStep.
 """
 
 from __future__ import annotations
