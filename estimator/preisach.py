@@ -71,12 +71,15 @@ def relay_output(S: NDArray, mu: NDArray, offset: float = 0.0) -> float:
 
 @njit
 def _count_beta_le(levels, u):
-    # #{j : levels[j] ≤ u}; levels are sorted ascending
-    m = 0
-    n = levels.shape[0]
-    while m < n and levels[m] <= u:
-        m += 1
-    return m
+    # #{j : levels[j] ≤ u}; levels are sorted ascending (binary search)
+    lo, hi = 0, levels.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if levels[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @njit
