@@ -170,6 +170,10 @@ def _median_us(fn, calls: int) -> float:
     return float(np.median(ts) / 1e3)
 
 
+def add_bench_brake_args(parser) -> None:
+    parser.add_argument("--calls", type=int, default=5000, help="timed calls per measurement")
+
+
 def bench_brake(args=None, calls: int = 5000) -> dict:
     """Median cost per 1 ms sample (all three joints) of the brake and the host compensator [µs]."""
     from estimator.hysteresis import LinearBrakeMap, identify_preisach, sweep_forc
