@@ -16,9 +16,9 @@ Protocol (linux-can/socketcand ``doc/protocol.md``, as the real daemon and pytho
 - ``< echo >`` is answered with ``< echo >``; ``< bcmmode >`` stops forwarding to that client.
 
 python-can reads each handshake answer with ONE ``recv(256)`` compared against the exact text, so a
-frame in the same read as the final ``< ok >`` makes its constructor fail. The hub therefore forwards
-to a client only ``join_delay`` seconds after its rawmode ``< ok >`` has left the hub; frames sent in
-that window do not reach the joining client (as if it opened its raw socket a moment later).
+frame in the same read as the final ``< ok >`` makes its constructor fail. The hub therefore holds the
+frames for a joining client back until ``join_delay`` seconds after its rawmode ``< ok >`` has left the
+hub, then delivers them all in order: nothing sent after the client entered rawmode is lost.
 
 Use in-process for tests and demos: ``hub = Hub(port=0).start(); ...; hub.stop()`` (``hub.port``).
 """
@@ -65,6 +65,8 @@ class _Client:
     raw: bool = False
     ready_at: float = float("inf")  # monotonic time from which frames are forwarded
     ok_pending: bool = False  # the rawmode < ok > is still in outbuf
+    joined: bool = False  # past the join delay: frames go straight out
+    held: bytearray = field(default_factory=bytearray)  # frames for a client still joining
     writing: bool = False  # registered for EVENT_WRITE
 
 
@@ -160,15 +162,24 @@ class Hub:
                             self._flush(client)
                         if events & selectors.EVENT_READ and client.sock in self._clients:
                             self._read(client)
+                self._admit_joiners()
         finally:
             self._close_all()
 
     def _next_timeout(self) -> float | None:
-        # readiness is checked when forwarding; waking at a join deadline is not needed for
-        # correctness, but keeps the loop from sleeping with a joiner pending forever
+        """Wake up in time to admit the next joining client."""
         now = time.monotonic()
-        pending = [c.ready_at for c in self._clients.values() if c.raw and c.ready_at > now]
+        pending = [c.ready_at for c in self._clients.values() if c.raw and not c.joined]
         return max(0.0, min(pending) - now) if pending else None
+
+    def _admit_joiners(self) -> None:
+        now = time.monotonic()
+        for client in list(self._clients.values()):
+            if client.raw and not client.joined and client.ready_at <= now:
+                client.joined = True
+                held, client.held = client.held, bytearray()
+                if held:
+                    self._queue(client, bytes(held))
 
     def _accept(self) -> None:
         assert self._listener is not None and self._sel is not None
@@ -321,8 +332,9 @@ class Hub:
             if not client.outbuf and client.sock in self._clients:
                 self._rawmode_acknowledged(client)
         elif verb == b"bcmmode":
-            client.raw = False
+            client.raw = client.joined = False
             client.ready_at = float("inf")
+            client.held.clear()
             self._queue(client, b"< ok >")
         elif verb == b"echo":
             self._queue(client, b"< echo >")
@@ -352,9 +364,15 @@ class Hub:
         t = time.time()
         secs = int(t)
         line = b"< frame %s %d.%06d %s >" % (can_id.encode(), secs, int((t - secs) * 1e6), payload)
-        now = time.monotonic()
         for client in list(self._clients.values()):
-            if client is sender or not client.raw or client.ready_at > now:
+            if client is sender or not client.raw:
+                continue
+            if not client.joined:
+                if len(client.held) < MAX_OUTBUF:
+                    client.held += line
+                    self.stats.frames_out += 1
+                else:
+                    self.stats.dropped += 1
                 continue
             if self._queue(client, line):
                 self.stats.frames_out += 1

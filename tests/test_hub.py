@@ -211,3 +211,21 @@ def test_ensure_hub_reuses_running_hub(hub: Hub) -> None:
 def test_port_in_use_error_names_port(hub: Hub) -> None:
     with pytest.raises(OSError, match=f"127.0.0.1:{hub.port}"):
         Hub(port=hub.port).bind()
+
+
+def test_frames_during_join_are_held_then_delivered() -> None:
+    with Hub(port=0, join_delay=0.3) as hub:
+        sender = Raw(hub.port)
+        sender.join()
+        joiner = Raw(hub.port)
+        assert joiner.read_msg() == b"< hi >"
+        joiner.send("< open vcan0 >")
+        assert joiner.read_msg() == b"< ok >"
+        joiner.send("< rawmode >")
+        assert joiner.read_msg() == b"< ok >"
+        sender.send("< send 001 1 1 >< send 002 1 2 >< send 003 1 3 >")
+        assert joiner.nothing_for(0.15)  # nothing glued onto the < ok >
+        ids = [FRAME_RE.fullmatch(joiner.read_msg()).group(1) for _ in range(3)]
+        assert ids == [b"001", b"002", b"003"]
+        sender.close()
+        joiner.close()

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "report": "tools.report",
     "bench": "tools.bench",
     "hub": "driver.hub",
+    "log": "tools.canlog",
 }
 
 
