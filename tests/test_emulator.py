@@ -1,0 +1,202 @@
+"""The emulator on a `virtual` bus: lockstep pacing and determinism, truth vs frames, real time, faults."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import can
+import numpy as np
+import pytest
+
+from driver.protocol import (
+    NODE_FAULT,
+    BrakeCommand,
+    NodeIds,
+    counts_to_rad,
+    decode_encoder,
+    decode_heartbeat,
+    decode_truth,
+    encode_brake_cmd,
+)
+from estimator.params import PAPER
+from estimator.scenario import Scenario
+from estimator.waveforms import Axis, Profile3, Step
+from firmware_sim.emulator import Emulator, brake_joint_torque
+
+_chan = itertools.count()
+
+
+@pytest.fixture
+def buses():
+    name = f"emu-{next(_chan)}"
+    dev = can.Bus(interface="virtual", channel=name)
+    host = can.Bus(interface="virtual", channel=name)
+    yield dev, host
+    dev.shutdown()
+    host.shutdown()
+
+
+def send_cmd(host: can.BusABC, ids: NodeIds, currents, counter: int) -> None:
+    host.send(can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False,
+                          data=encode_brake_cmd(BrakeCommand(tuple(currents), counter & 0xFF))))
+
+
+def recv_id(host: can.BusABC, can_id: int, timeout: float = 5.0, keep: list | None = None) -> can.Message:
+    end = time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        m = host.recv(left)
+        if m is None:
+            break
+        if keep is not None:
+            keep.append(m)
+        if m.arbitration_id == can_id:
+            return m
+    raise AssertionError(f"no frame 0x{can_id:X} within {timeout} s")
+
+
+def currents_for(i: int) -> tuple[float, float, float]:
+    return (0.02 * (i % 7), 0.03 * (i % 5), 0.01 * (i % 11))
+
+
+def lockstep_run(dev, host, n: int, ids: NodeIds) -> tuple[list[bytes], Emulator]:
+    """Threaded emulator, host answering every ENCODER frame; returns the N+1 encoder payloads."""
+    emu = Emulator(dev, 2, ids=ids, clock="lockstep", lockstep_timeout=5.0, truth_frames=True)
+    emu.start()
+    try:
+        payloads = []
+        for i in range(n):
+            payloads.append(bytes(recv_id(host, ids.encoder).data))
+            send_cmd(host, ids, currents_for(i), i)
+        payloads.append(bytes(recv_id(host, ids.encoder).data))
+        time.sleep(0.05)
+        assert emu.k == n  # it waits for command n, which never comes
+    finally:
+        emu.stop()
+    assert not emu.running and emu.thread_error is None
+    return payloads, emu
+
+
+def test_lockstep_n_commands_give_n_samples_deterministically(buses) -> None:
+    dev, host = buses
+    ids = NodeIds(0x240)
+    n = 300
+    a, emu = lockstep_run(dev, host, n, ids)
+    assert len(a) == n + 1
+    assert [decode_encoder(p).counter for p in a] == [i % 256 for i in range(n + 1)]
+    assert emu.clock.stats.timeouts == 0
+    assert emu.k == n  # stop() broke the wait without stepping
+    name = f"emu-{next(_chan)}"
+    dev2, host2 = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+    try:
+        b, _ = lockstep_run(dev2, host2, n, ids)
+    finally:
+        dev2.shutdown()
+        host2.shutdown()
+    assert a == b
+    # the device reacts to the host: the motion is not that of an unbraked run
+    assert len({p[:6] for p in a}) > 10
+
+
+def test_frames_agree_with_the_recorded_truth(buses) -> None:
+    dev, host = buses
+    ids = NodeIds()
+    emu = Emulator(dev, 2, ids=ids, lockstep_timeout=0.0, truth_frames=True, boot_samples=1)
+    emu.begin()
+    got: list[can.Message] = []
+    for i in range(200):
+        send_cmd(host, ids, (0.1, 0.1, 0.1), i)
+        emu.run_for(1)
+    while (m := host.recv(0)) is not None:
+        got.append(m)
+    enc = [decode_encoder(bytes(m.data)) for m in got if m.arbitration_id == ids.encoder]
+    tru = [decode_truth(bytes(m.data)) for m in got if m.arbitration_id == ids.truth]
+    tr = emu.truth()
+    assert len(tr["t"]) == 200 and len(enc) == 201 and len(tru) == 201  # samples 0..200
+    np.testing.assert_allclose(tr["t"], np.arange(200) * 1e-3, atol=1e-12)
+    lsb = 2 * math.pi / 2**PAPER.encoder_bits
+    # ENCODER k is θ(t_k) = truth row k; floor quantisation: decoded ∈ (θ − LSB, θ]
+    for k in range(200):
+        s = enc[k]
+        assert s.counter == k % 256
+        for j in range(3):
+            err = math.remainder(tr["theta"][k, j] - counts_to_rad(s.counts[j]), 2 * math.pi)
+            assert -1e-12 <= err < lsb
+        assert tru[k].counter == s.counter
+        np.testing.assert_allclose(tru[k].force, tr["F_user"][k], atol=0.6e-3)
+    # the signed torque opposes the joint motion with the brake's magnitude
+    tau, qd, u = tr["tau_brake"], tr["theta_dot"], tr["u"]
+    assert np.all(tau * qd <= 0.0)
+    np.testing.assert_allclose(np.abs(tau)[np.abs(qd) > 0], u[np.abs(qd) > 0])
+    np.testing.assert_allclose(u[5:], 0.1 * PAPER.brake_max_torque / PAPER.brake_max_current)
+
+
+def test_brakes_dissipate_energy() -> None:
+    def kinetic_after(current: float) -> float:
+        name = f"emu-{next(_chan)}"
+        dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+        try:
+            emu = Emulator(dev, 1, lockstep_timeout=0.0, boot_samples=1)
+            emu.begin()
+            for i in range(300):
+                send_cmd(host, NodeIds(), (current,) * 3, i)
+                emu.run_for(1)
+            return emu.plant.kinetic_energy()
+        finally:
+            dev.shutdown()
+            host.shutdown()
+
+    free, braked = kinetic_after(0.0), kinetic_after(0.02)
+    assert free > 0 and braked < 0.5 * free
+
+
+def test_brake_joint_torque_opposes_motion() -> None:
+    assert brake_joint_torque((1.0, -2.0, 0.0), (0.1, 0.2, 0.3)) == (-0.1, 0.2, 0.0)
+
+
+def test_workspace_exit_is_reported_not_clamped(buses) -> None:
+    dev, host = buses
+    ids = NodeIds()
+    push = Scenario(id="push", name="push out", duration=1.0,
+                    force=Profile3(z=Axis((Step(amplitude=30.0),))))
+    emu = Emulator(dev, push, ids=ids, lockstep_timeout=0.0, boot_samples=1)
+    emu.run_for(400)
+    assert emu.error is not None
+    k_fail = len(emu.truth()["t"])
+    assert 0 < k_fail < 400
+    frames = []
+    while (m := host.recv(0)) is not None:
+        frames.append(m)
+    n_enc = sum(m.arbitration_id == ids.encoder for m in frames)
+    assert n_enc == k_fail + 1  # samples 0..k_fail were sent, none after the fault
+    states = {m.arbitration_id: decode_heartbeat(bytes(m.data)).state for m in frames
+              if m.arbitration_id in (ids.heartbeat_encoder, ids.heartbeat_brake)}
+    assert states == {ids.heartbeat_encoder: NODE_FAULT, ids.heartbeat_brake: NODE_FAULT}
+    z = emu.truth()["x"][:, 2]
+    assert z.max() > 0.13  # it really went somewhere, nothing held it back
+    assert emu.stats()["error"]
+
+
+def test_realtime_clock_keeps_about_1khz(buses) -> None:
+    dev, host = buses
+    ids = NodeIds()
+    emu = Emulator(dev, 1, ids=ids, clock="realtime")
+    n = 0
+    t0 = time.monotonic()
+    emu.start()
+    try:
+        while time.monotonic() - t0 < 1.0:
+            m = host.recv(0.1)
+            if m is not None and m.arbitration_id == ids.encoder:
+                n += 1
+                send_cmd(host, ids, (0.0, 0.0, 0.0), n)
+    finally:
+        emu.stop()
+    wall = time.monotonic() - t0
+    st = emu.clock.stats
+    assert emu.thread_error is None
+    # very loose: a loaded 2-core VM; the grid is absolute, so the count tracks the wall clock
+    assert 0.6 * wall * 1000 < emu.k < 1.1 * wall * 1000
+    assert 0.5 * emu.k < n <= emu.k + 1
+    assert st.cycles - emu.k in (0, 1)  # stop() may end a wait without its tick
