@@ -241,6 +241,38 @@ def identify_coil_tau(model: HostPreisachModel, currents: ArrayLike, torques: Ar
     return float(fine[int(np.argmin(cost(fine)))])
 
 
+def calibrate(brake, params: DeviceParams, n: int = 24, dt: float = 1e-3, rate: float = 0.25,
+              lag: bool = True) -> tuple[HostPreisachModel, dict]:
+    """The host's whole identification procedure on a brake it can drive and measure.
+
+    ``brake`` is anything with ``reset()`` and ``step(currents, dt) -> torques`` (the emulated
+    brake in tests and the offline runner; on hardware, a torque-sensor test rig). Joint 0 is
+    swept. Runs the FORC sweep, fits the density, identifies the coil lag from current steps and
+    re-fits on the lagged currents (``lag``), and reports the error on a validation sweep.
+    Returns (model, report) with the report in SI and % of ``params.brake_max_torque``.
+    """
+    imax = params.brake_max_current
+
+    def record(cur: NDArray) -> NDArray:
+        brake.reset()
+        return np.array([brake.step((c, c, c), dt)[0] for c in cur])
+
+    i_fit = sweep_forc(imax, levels=n, rate=rate, dt=dt)
+    t_fit = record(i_fit)
+    model = identify_preisach(i_fit, t_fit, n=n, i_max=imax)
+    tau = 0.0
+    if lag:
+        i_st = sweep_steps(imax, dt=dt)
+        tau = identify_coil_tau(model, i_st, record(i_st), dt=dt)
+        model = identify_preisach(i_fit, t_fit, n=n, i_max=imax, coil_tau=tau, dt=dt)
+    i_val = sweep_validation(imax, rate=rate, dt=dt)
+    err = identification_error(model, i_val, record(i_val), params.brake_max_torque, dt=dt)
+    report = {"n": n, "fit_samples": int(i_fit.size), "validation_samples": int(i_val.size),
+              "coil_tau_s": tau, "drag_Nm": model.offset, "fit_rms_Nm": model.fit_rms,
+              **{f"validation_{k}": v for k, v in err.items()}}
+    return model, report
+
+
 # ---------------------------------------------------------------------------------------------
 # Inverse for compensation
 

@@ -125,3 +125,13 @@ def test_compensator_limits(identified):
         st, cur = comp.step(st, (0.0, 10.0, 0.1))
     assert cur[0] == 0.0 and cur[1] == IMAX and 0.0 < cur[2] < IMAX
     assert np.all(st[1] <= IMAX) and np.all(st[1] >= 0.0)
+
+
+def test_calibrate_on_an_ideal_brake_finds_the_linear_map():
+    # a lag-free, drag-free linear brake: the identified model is the line within one grid step
+    n = 20
+    model, rep = hy.calibrate(ParticleBrake.ideal(PAPER), PAPER, n=n, rate=1.0)
+    assert rep["coil_tau_s"] < 2e-3
+    assert rep["validation_max_pct"] < 100.0 / n + 0.5
+    i = np.linspace(0, IMAX, 500)
+    np.testing.assert_allclose(model.predict(i), TMAX * i / IMAX, atol=TMAX / n)
