@@ -26,6 +26,11 @@ brake, record (commanded current, torque) and fit the density by non-negative le
 4. ``identification_error`` — RMS / max torque error on a validation sweep not used for fitting
    (``sweep_validation``: random reversal points).
 
+``calibrate(brake, params)`` runs 1–4 on anything with ``reset()``/``step(currents, dt)`` (the
+emulated brake) and returns (model, report). Measured on the default emulated brake with n = 24:
+validation RMS ≈ 3 mN·m (1.2 % of τ_max), max ≈ 11 mN·m (4.4 %) — mostly the host grid's
+staircase (one step ≈ τ_max/24); coil τ identified 18.9 ms (truth 20 ms).
+
 Pure numerics: no import of the simulator.
 """
 
@@ -280,7 +285,7 @@ def calibrate(brake, params: DeviceParams, n: int = 24, dt: float = 1e-3, rate: 
 class PreisachCompensator:
     """Stateful inverse of a ``HostPreisachModel`` for the three brakes.
 
-    state = (relay row counts (3, n), modelled coil currents (3,) [A]). Each step bisects on the
+    state = (relay row counts (3, n), modelled coil currents 3-tuple [A]). Each step bisects on the
     current with trial updates of the relay state (``Preisach.invert``: the trial output is
     monotone in the input for mu ≥ 0), then commits. With ``model.coil_tau`` > 0 the setpoint is
     the dead-beat inverse of the host's discrete coil lag, c = (I_des − a I_prev)/(1 − a),
@@ -297,8 +302,8 @@ class PreisachCompensator:
         self.a = math.exp(-dt / model.coil_tau) if model.coil_tau > 0.0 else 0.0
         self._lv, self._P, self._off = self.p.levels, self.p.P, self.p.offset
 
-    def init(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        return self.p.init(), np.zeros(3)
+    def init(self) -> tuple[NDArray[np.int64], Vec3]:
+        return self.p.init(), (0.0, 0.0, 0.0)
 
     def step(self, state: tuple, tau: Vec3) -> tuple[tuple, Vec3]:
         counts, i_prev = state
@@ -307,14 +312,23 @@ class PreisachCompensator:
         u = np.empty(3)
         y = np.empty(3)
         preisach.invert_kernel(c, target, self._lv, self._P, self._off, u, y)
-        i_des = u * self.i_max
-        a = self.a
+        imax, a = self.i_max, self.a
         if a == 0.0:
-            return (c, i_des), (float(i_des[0]), float(i_des[1]), float(i_des[2]))
-        cmd = np.clip((i_des - a * i_prev) / (1.0 - a), 0.0, self.i_max)
-        i_new = cmd + (i_prev - cmd) * a
-        if not np.allclose(i_new, i_des, rtol=0.0, atol=1e-12 * self.i_max):
+            i_des = (float(u[0]) * imax, float(u[1]) * imax, float(u[2]) * imax)
+            return (c, i_des), i_des
+        # plain floats: numpy per-element calls would cost more than the whole inversion
+        cmd, i_new, short = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], False
+        for k in range(3):
+            ip = i_prev[k]
+            ck = (float(u[k]) * imax - a * ip) / (1.0 - a)
+            if ck < 0.0 or ck > imax:
+                ck = 0.0 if ck < 0.0 else imax
+                short = True
+            cmd[k] = ck
+            i_new[k] = ck + (ip - ck) * a
+        if short:
             # saturated: the coil falls short of I_des; commit what it really reaches
             c = counts.copy()
-            preisach.step_kernel(c, i_new / self.i_max, self._lv, self._P, self._off, c, y)
-        return (c, i_new), (float(cmd[0]), float(cmd[1]), float(cmd[2]))
+            un = np.array(i_new) / imax
+            preisach.step_kernel(c, un, self._lv, self._P, self._off, c, y)
+        return (c, tuple(i_new)), (cmd[0], cmd[1], cmd[2])

@@ -190,10 +190,10 @@ def bench_brake(args=None, calls: int = 5000) -> dict:
     out["brake_step_linear_us"] = _median_us(lambda k: lin.step((wave[k], wave[k], wave[k]), dt), calls)
 
     # host compensator on a model identified from a (short) sweep on this brake
-    i_fit = sweep_forc(p.brake_max_current, levels=12, rate=2.0, dt=dt)
+    i_fit = sweep_forc(p.brake_max_current, levels=24, rate=2.0, dt=dt)
     brake.reset()
     model = identify_preisach(i_fit, brake.run(i_fit, dt)[:, 0], n=24, i_max=p.brake_max_current)
-    comp = model.compensator(dt=dt)
+    comp = model.with_coil_tau(0.02).compensator(dt=dt)  # the lag pre-compensating path
     st = [comp.init()]
     tau = 0.5 * p.brake_max_torque * (1.0 + np.sin(np.arange(calls) * 2 * np.pi * dt))
 
