@@ -124,7 +124,7 @@ def test_compensator_limits(identified):
     for _ in range(200):
         st, cur = comp.step(st, (0.0, 10.0, 0.1))
     assert cur[0] == 0.0 and cur[1] == IMAX and 0.0 < cur[2] < IMAX
-    assert np.all(st[1] <= IMAX) and np.all(st[1] >= 0.0)
+    assert all(0.0 <= i <= IMAX for i in st[1])
 
 
 def test_calibrate_on_an_ideal_brake_finds_the_linear_map():
