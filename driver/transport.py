@@ -50,7 +50,7 @@ class BusOpenError(can.CanInitializationError):
     """The bus could not be opened; the message names the interface and channel."""
 
 
-def _int_auto(text: str) -> int:
+def parse_int(text: str) -> int:
     try:
         return int(text, 0)
     except ValueError:
@@ -67,7 +67,7 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--bitrate", type=int, help=f"bitrate for hardware adapters (default {PROTOCOL_BITRATE})")
     g.add_argument("--host", help=f"socketcand host (default {DEFAULT_HOST})")
     g.add_argument("--port", type=int, help=f"socketcand port (default {DEFAULT_PORT})")
-    g.add_argument("--node-base", type=_int_auto, default=None, metavar="ID",
+    g.add_argument("--node-base", type=parse_int, default=None, metavar="ID",
                    help="CAN ID base of the device, a multiple of 0x10 (default 0x100)")
     g.add_argument("--start-hub", action="store_true",
                    help="socketcand on 127.0.0.1: start an in-process hub if none is listening")

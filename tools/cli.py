@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     "bench": "tools.bench",
     "hub": "driver.hub",
     "log": "tools.canlog",
+    "decode": "tools.decode",
 }
 
 
