@@ -25,10 +25,13 @@ Signal path per joint, every call to ``step(currents, dt)``:
 
 with w0 = 0.15, σ_w = 0.07 (the loop is ≈ 15 % of the current range wide), p = 1 (more weight at
 high up-thresholds: the ascending branch sags) and r = 0.2. This gives the shape of the paper's
-Fig. 3(b): on rising current the torque lags well below the linear command (≈ 80 % low at 10 %
-current, ≈ 17 % low at 80 %), so the relative error is largest at low torque; the descending
-branch lies above the ascending one (and above the line only near the top). It is deliberately
-strong, as the paper's ("exaggerated effects of modelled hysteresis").
+Fig. 3(b): on rising current the torque lags well below the linear command (relative to it:
+−60 % at 5 % current, −69 % at 10–20 %, −51 % at 40 %, −17 % at 80 %; the drag keeps it from
+reaching −100 % at zero), so the relative error is largest at low torque; the descending branch
+lies above the ascending one (−37 % at 10 %, −20 % at 40 %, +9 % at 80 %: above the line only
+near the top). Below the command on both branches at low torque, as the paper reports for S5/S6.
+It is deliberately strong, as the paper's ("exaggerated effects of modelled hysteresis").
+``tools/figures_hysteresis.py`` draws it.
 
 ``hysteresis=False`` replaces step 3 by y = u (an ideal linear brake with the same maximum torque,
 coil lag and drag); ``ParticleBrake.ideal(params)`` also removes the lag and the drag, so the
