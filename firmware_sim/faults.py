@@ -244,10 +244,10 @@ class FaultInjector:
         return min(times) if times else None
 
     def reboots_due(self, t: float, dt: float) -> tuple[str, ...]:
-        """Nodes to reboot in the sample [t, t + dt): scheduled times, then the random rate."""
+        """Nodes to reboot at the sample t: a scheduled time within half a sample, or the random rate."""
         rb = self.cfg.reboot
         hit = False
-        while self._reboot_at and self._reboot_at[0] < t + dt:
+        while self._reboot_at and self._reboot_at[0] <= t + 0.5 * dt:
             self._reboot_at.pop(0)
             hit = True
         if rb.rate > 0 and self._reboot_rng.random() < rb.rate * dt:
