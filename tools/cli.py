@@ -18,6 +18,7 @@ SUBCOMMANDS = {
     "hub": "driver.hub",
     "log": "tools.canlog",
     "decode": "tools.decode",
+    "sim": "firmware_sim.cli_sim",
 }
 
 
