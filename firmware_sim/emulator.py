@@ -3,8 +3,10 @@
 Timeline of sample k (t_k = k·dt), the same for both clocks:
 
 1. ``begin()`` sends sample 0: the nodes' BOOT heartbeats and ENCODER(θ(t_0)).
-2. The clock waits (real-time: until the next wall-clock deadline; lockstep: until a BRAKE_CMD
-   frame arrives, or the timeout). Frames received meanwhile go to the brake node at sample k.
+2. The clock waits (real-time: until the next wall-clock deadline; lockstep: until a frame on this
+   device's BRAKE_CMD ID arrives — valid or not: a rejected frame is still the host's answer, a
+   dropped one costs the timeout — or the timeout passes). Frames received meanwhile go to the
+   brake node at sample k.
 3. ``_tick``: scheduled/random node reboots; the brake node's sample k (watchdog, currents,
    brake torque magnitudes u, status/heartbeat frames); the plant integrates [t_k, t_k+1] with
    the brake torque held (zero-order hold); the truth row k is recorded; k += 1; the encoder node

@@ -200,3 +200,27 @@ def test_realtime_clock_keeps_about_1khz(buses) -> None:
     assert 0.6 * wall * 1000 < emu.k < 1.1 * wall * 1000
     assert 0.5 * emu.k < n <= emu.k + 1
     assert st.cycles - emu.k in (0, 1)  # stop() may end a wait without its tick
+
+
+def test_two_devices_share_a_bus() -> None:
+    name = f"emu-{next(_chan)}"
+    buses = [can.Bus(interface="virtual", channel=name) for _ in range(3)]
+    a_ids, b_ids = NodeIds(0x100), NodeIds(0x110)
+    try:
+        a = Emulator(buses[0], 1, ids=a_ids, lockstep_timeout=0.0, boot_samples=1)
+        b = Emulator(buses[1], 1, ids=b_ids, lockstep_timeout=0.0, boot_samples=1)
+        a.begin()
+        b.begin()
+        for i in range(50):
+            send_cmd(buses[2], a_ids, (0.1, 0.1, 0.1), i)  # only device A is commanded
+            a.run_for(1)
+            b.run_for(1)
+        assert a.brake.accepted == 49 and b.brake.accepted == 0 and b.brake.ignored == 0
+        assert b.clock.stats.timeouts == 50 and a.clock.stats.timeouts == 0
+        ids_seen = set()
+        while (m := buses[2].recv(0)) is not None:
+            ids_seen.add(m.arbitration_id)
+        assert {a_ids.encoder, b_ids.encoder, a_ids.heartbeat_brake, b_ids.heartbeat_brake} <= ids_seen
+    finally:
+        for bus in buses:
+            bus.shutdown()
