@@ -6,9 +6,15 @@ clock and no bus, and every input it depends on is in its arguments. Stages, in 
 1. velocity — ideal (the measurement carries θ̇, as in the paper) or a velocity filter;
 2. kinematics — Newton FK warm-started from the previous pose, J(x);
 3. model terms — M, C θ̇, G (``estimator.dynamics``);
-4. observer — τ̂_in from (θ, θ̇, τ_a), F̂ = Jᵀ τ̂;
-5. controller — brake torques for the desired force F_d (none: brakes released);
-6. brake map — torque → coil current.
+4. observer — τ̂_in from (θ, θ̇, τ_a), F̂ = Jᵀ τ̂; τ_a is the brake torque the host commanded
+   for the interval that just ended (what it believes was applied);
+5. scene and controller — the desired force F_d (from the ``F_d`` argument, or a scene
+   ``scene(t, x, ẋ, F_user) -> Target(F_d, S)``) and the force-approximation brake torques; the
+   user force is the observer's estimate (sensorless) or, with ``user_force="sensor"``, the
+   handle force-sensor reading carried by the measurement (the paper's baseline). When the
+   measurement carries a force reading, the controller is also run with the *other* input on the
+   same state, so the cost of replacing the sensor by the estimate is in the telemetry;
+6. brake map — torque magnitudes → coil currents (linear, or a stateful hysteresis inverse).
 """
 
 from __future__ import annotations
@@ -18,8 +24,9 @@ from typing import NamedTuple
 
 from . import mat3
 from .dynamics import Dynamics
+from .force_approx import STILL_EPS
 from .kinematics import Kinematics
-from .observers import Observer
+from .observers import Observer, StillJointGuard
 from .params import HOME, DeviceParams
 
 ZERO3: mat3.Vec3 = (0.0, 0.0, 0.0)
@@ -29,6 +36,7 @@ class Measurement(NamedTuple):
     t: float  # sample time [s]
     theta: mat3.Vec3  # joint angles [rad]
     theta_dot: mat3.Vec3 | None = None  # joint rates [rad/s], ideal sensing only
+    force: mat3.Vec3 | None = None  # handle force-sensor reading [N] (simulator truth), optional
 
 
 class StepState(NamedTuple):
@@ -38,6 +46,7 @@ class StepState(NamedTuple):
     tau_applied: mat3.Vec3  # brake torque the host commanded for the interval now ending [N·m]
     vel: tuple | None  # velocity-filter state
     t: float
+    brake: object = None  # brake-map state (hysteresis inverse)
 
 
 class Command(NamedTuple):
@@ -55,12 +64,17 @@ class Telemetry(NamedTuple):
     F_d: mat3.Vec3  # desired force [N]
     tau_cmd: mat3.Vec3
     singularity: float
+    F_disp: mat3.Vec3 = ZERO3  # device force the command displays, Jᵀ τ_cmd [N]
+    F_disp_alt: mat3.Vec3 | None = None  # the same with the other user-force input [N]
 
 
-#: controller(terms, F_hat, F_d, tau_hat) -> signed brake torque
+#: controller(terms, F_user, F_d, tau_user, S) -> signed brake torque (estimator.force_approx)
 Controller = Callable[..., mat3.Vec3]
+#: scene(t, x, ẋ, F_user) -> (F_d, S) (estimator.scenes)
+Scene = Callable[..., tuple]
 #: velocity filter: init(theta) -> state; step(state, theta, dt) -> (state, theta_dot)
-BrakeMap = Callable[[mat3.Vec3], mat3.Vec3]
+#: brake map: init() -> state; step(state, torque magnitudes) -> (state, currents)
+USER_FORCE = ("observer", "sensor")
 
 
 class ControlStep:
@@ -73,16 +87,23 @@ class ControlStep:
         dt: float = 1e-3,
         velocity=None,
         controller: Controller | None = None,
-        brake_map: BrakeMap | None = None,
+        scene: Scene | None = None,
+        brake_map=None,
+        user_force: str = "observer",
     ) -> None:
+        if user_force not in USER_FORCE:
+            raise ValueError(f"user_force must be one of {USER_FORCE}, got {user_force!r}")
         self.params = params
         self.kin = Kinematics(params)
         self.dyn = Dynamics(params, self.kin)
-        self.observer = observer
+        # with a controller the brakes can hold joints still: guard the unobservable joints
+        self.observer = StillJointGuard(observer, STILL_EPS) if controller is not None else observer
         self.dt = float(dt)
         self.velocity = velocity
         self.controller = controller
+        self.scene = scene
         self.brake_map = brake_map
+        self.user_force = user_force
 
     def _rates(self, vel, meas: Measurement) -> tuple[tuple | None, mat3.Vec3]:
         if self.velocity is None:
@@ -97,10 +118,11 @@ class ControlStep:
         qd = meas.theta_dot if self.velocity is None else ZERO3
         terms = self.dyn.terms(meas.theta, qd, x, J)
         xdot = mat3.matvec(terms.Jinv, qd)
-        return StepState(x, xdot, self.observer.init(terms), ZERO3, vel, meas.t)
+        brake = self.brake_map.init() if self.brake_map is not None else None
+        return StepState(x, xdot, self.observer.init(terms), ZERO3, vel, meas.t, brake)
 
     def step(
-        self, state: StepState, meas: Measurement, F_d: mat3.Vec3 = ZERO3
+        self, state: StepState, meas: Measurement, F_d: mat3.Vec3 | None = None
     ) -> tuple[StepState, Command, Telemetry]:
         vel, qd = self._rates(state.vel, meas)
         dt = meas.t - state.t
@@ -109,12 +131,51 @@ class ControlStep:
         terms = self.dyn.terms(meas.theta, qd, x, J)
         obs, tau_hat = self.observer.step(state.obs, terms, state.tau_applied, self.dt)
         F_hat = mat3.matTvec(J, tau_hat)
-        if self.controller is None:
-            tau_cmd = ZERO3
-        else:
-            tau_cmd = self.controller(terms, F_hat, F_d, tau_hat)
-        current = self.brake_map(tau_cmd) if self.brake_map is not None else ZERO3
-        sing = self.kin.singularity_flat(J, terms.Jinv)
-        tel = Telemetry(meas.t, meas.theta, qd, x, tau_hat, F_hat, F_d, tau_cmd, sing)
         xdot = mat3.matvec(terms.Jinv, qd)
-        return StepState(x, xdot, obs, tau_cmd, vel, meas.t), Command(tau_cmd, current), tel
+        F_d = ZERO3 if F_d is None else F_d
+        tau_cmd, F_disp, F_alt = ZERO3, ZERO3, None
+        if self.controller is not None:
+            if self.user_force == "sensor":
+                if meas.force is None:
+                    raise ValueError("user_force='sensor' needs a force reading in the measurement")
+                main, alt = (meas.force, None), (F_hat, tau_hat)
+            else:
+                main, alt = (F_hat, tau_hat), (meas.force, None) if meas.force is not None else None
+            tau_cmd, F_d = self._control(terms, x, xdot, meas.t, main[0], main[1], F_d)
+            F_disp = mat3.matTvec(J, tau_cmd)
+            if alt is not None:
+                tau_alt, _ = self._control(terms, x, xdot, meas.t, alt[0], alt[1], F_d)
+                F_alt = mat3.matTvec(J, tau_alt)
+        brake, current, tau_applied = state.brake, ZERO3, tau_cmd
+        if self.brake_map is not None:
+            mag = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
+            brake, current = self.brake_map.step(state.brake, mag)
+            tau_applied = self._expected_torque(self.brake_map.torque(brake), qd, tau_cmd)
+        sing = self.kin.singularity_flat(J, terms.Jinv)
+        tel = Telemetry(meas.t, meas.theta, qd, x, tau_hat, F_hat, F_d, tau_cmd, sing, F_disp, F_alt)
+        new = StepState(x, xdot, obs, tau_applied, vel, meas.t, brake)
+        return new, Command(tau_cmd, current), tel
+
+    @staticmethod
+    def _expected_torque(mag: mat3.Vec3, qd: mat3.Vec3, tau_cmd: mat3.Vec3) -> mat3.Vec3:
+        """Signed brake torque the host expects over the next interval, for the observer.
+
+        The brake model's magnitude (drag included, if the model knows it) opposes a moving
+        joint; a still joint gets the command's sign (its real holding torque is unknown, see
+        ``StillJointGuard``)."""
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            if abs(qd[i]) > STILL_EPS:
+                out[i] = -mag[i] if qd[i] > 0.0 else mag[i]
+            elif tau_cmd[i] != 0.0:
+                out[i] = mag[i] if tau_cmd[i] > 0.0 else -mag[i]
+        return (out[0], out[1], out[2])
+
+    def _control(self, terms, x, xdot, t, F_user, tau_user, F_d):
+        """(τ, F_d) for one user-force input; a scene, if any, sets F_d from that input."""
+        S = None
+        if self.scene is not None:
+            F_d, S = self.scene(t, x, xdot, F_user)
+        if tau_user is None:
+            tau_user = mat3.matTvec(terms.Jinv, F_user)
+        return self.controller(terms, F_user, F_d, tau_user, S), F_d

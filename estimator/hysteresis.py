@@ -63,11 +63,18 @@ class LinearBrakeMap:
         k, tm = self._k, self.t_max
         return (k * min(abs(tau[0]), tm), k * min(abs(tau[1]), tm), k * min(abs(tau[2]), tm))
 
-    def init(self) -> None:
-        return None
+    def init(self) -> Vec3:
+        return (0.0, 0.0, 0.0)
 
-    def step(self, state: None, tau: Vec3) -> tuple[None, Vec3]:
-        return None, self(tau)
+    def step(self, state: Vec3, tau: Vec3) -> tuple[Vec3, Vec3]:
+        """(state, currents); the state is the torque magnitudes the model expects [N·m]."""
+        tm = self.t_max
+        return (min(abs(tau[0]), tm), min(abs(tau[1]), tm), min(abs(tau[2]), tm)), self(tau)
+
+    @staticmethod
+    def torque(state: Vec3) -> Vec3:
+        """Torque magnitudes the host expects from the command just issued [N·m]."""
+        return state
 
 
 # ---------------------------------------------------------------------------------------------
@@ -170,12 +177,16 @@ def identify_preisach(
     i_max: float | None = None,
     coil_tau: float = 0.0,
     dt: float = 1e-3,
+    drag: float | None = None,
 ) -> HostPreisachModel:
     """Fit the host's n × n Preisach density (and drag offset) to a recorded sweep by NNLS.
 
     ``currents`` (T,) are the commanded currents [A], ``torques`` (T,) the measured magnitudes
     [N·m]. ``i_max`` normalises the current (default: the sweep's maximum). With ``coil_tau`` > 0
-    the commands are passed through the host's lag model first. The sweep must pass through
+    the commands are passed through the host's lag model first. ``drag`` [N·m], if measured
+    separately (torque at zero current), fixes the offset instead of fitting it: the fit would
+    trade it against the lowest relays' weights, which biases the torque at low current. The
+    sweep must pass through
     (near) zero current before the informative part: samples before the first u < ½/n (where
     every relay is off whatever the history) are dropped.
     """
@@ -201,14 +212,20 @@ def identify_preisach(
     ymean = np.bincount(inv, weights=y) / cnt
     if uniq.shape[0] < 2:
         raise ValueError("the sweep visits fewer than two relay states: nothing to identify")
+    offset = None if drag is None else float(drag)
     phi = preisach.counts_to_regressor(uniq)
-    A = np.hstack([phi, np.ones((phi.shape[0], 1))])
     w = np.sqrt(cnt)
-    sol, _ = nnls(A * w[:, None], ymean * w, maxiter=50 * A.shape[1])
-    mu = preisach.tril_to_matrix(sol[:-1], n)
-    resid = A @ sol - ymean
+    if offset is None:
+        A = np.hstack([phi, np.ones((phi.shape[0], 1))])
+        sol, _ = nnls(A * w[:, None], ymean * w, maxiter=50 * A.shape[1])
+        offset, weights = float(sol[-1]), sol[:-1]
+    else:
+        A = phi
+        weights, _ = nnls(A * w[:, None], (ymean - offset) * w, maxiter=50 * A.shape[1])
+    mu = preisach.tril_to_matrix(weights, n)
+    resid = phi @ weights + offset - ymean
     sse = float(np.sum(cnt * resid**2) + np.sum((y - ymean[inv]) ** 2))
-    return HostPreisachModel(mu=mu, offset=float(sol[-1]), i_max=i_max, coil_tau=float(coil_tau),
+    return HostPreisachModel(mu=mu, offset=offset, i_max=i_max, coil_tau=float(coil_tau),
                              fit_rms=math.sqrt(sse / y.size))
 
 
@@ -262,14 +279,16 @@ def calibrate(brake, params: DeviceParams, n: int = 24, dt: float = 1e-3, rate: 
         brake.reset()
         return np.array([brake.step((c, c, c), dt)[0] for c in cur])
 
+    # drag: the torque after zero current has been held long enough for the coil to empty
+    drag = float(record(np.zeros(int(round(0.3 / dt))))[-1])
     i_fit = sweep_forc(imax, levels=n, rate=rate, dt=dt)
     t_fit = record(i_fit)
-    model = identify_preisach(i_fit, t_fit, n=n, i_max=imax)
+    model = identify_preisach(i_fit, t_fit, n=n, i_max=imax, drag=drag)
     tau = 0.0
     if lag:
         i_st = sweep_steps(imax, dt=dt)
         tau = identify_coil_tau(model, i_st, record(i_st), dt=dt)
-        model = identify_preisach(i_fit, t_fit, n=n, i_max=imax, coil_tau=tau, dt=dt)
+        model = identify_preisach(i_fit, t_fit, n=n, i_max=imax, coil_tau=tau, dt=dt, drag=drag)
     i_val = sweep_validation(imax, rate=rate, dt=dt)
     err = identification_error(model, i_val, record(i_val), params.brake_max_torque, dt=dt)
     report = {"n": n, "fit_samples": int(i_fit.size), "validation_samples": int(i_val.size),
@@ -302,11 +321,18 @@ class PreisachCompensator:
         self.a = math.exp(-dt / model.coil_tau) if model.coil_tau > 0.0 else 0.0
         self._lv, self._P, self._off = self.p.levels, self.p.P, self.p.offset
 
-    def init(self) -> tuple[NDArray[np.int64], Vec3]:
-        return self.p.init(), (0.0, 0.0, 0.0)
+    def init(self) -> tuple:
+        """(relay row counts, modelled coil currents [A], modelled torque magnitudes [N·m])."""
+        off = float(self._off[0])
+        return self.p.init(), (0.0, 0.0, 0.0), (off, off, off)
+
+    @staticmethod
+    def torque(state: tuple) -> Vec3:
+        """Torque magnitudes the host model expects from the command just issued (incl. drag)."""
+        return state[2]
 
     def step(self, state: tuple, tau: Vec3) -> tuple[tuple, Vec3]:
-        counts, i_prev = state
+        counts, i_prev = state[0], state[1]
         target = np.array((abs(tau[0]), abs(tau[1]), abs(tau[2])))
         c = counts.copy()
         u = np.empty(3)
@@ -315,7 +341,7 @@ class PreisachCompensator:
         imax, a = self.i_max, self.a
         if a == 0.0:
             i_des = (float(u[0]) * imax, float(u[1]) * imax, float(u[2]) * imax)
-            return (c, i_des), i_des
+            return (c, i_des, (float(y[0]), float(y[1]), float(y[2]))), i_des
         # plain floats: numpy per-element calls would cost more than the whole inversion
         cmd, i_new, short = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], False
         for k in range(3):
@@ -331,4 +357,4 @@ class PreisachCompensator:
             c = counts.copy()
             un = np.array(i_new) / imax
             preisach.step_kernel(c, un, self._lv, self._P, self._off, c, y)
-        return (c, tuple(i_new)), (cmd[0], cmd[1], cmd[2])
+        return (c, tuple(i_new), (float(y[0]), float(y[1]), float(y[2]))), (cmd[0], cmd[1], cmd[2])

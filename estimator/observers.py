@@ -138,3 +138,59 @@ def make_observer(kind: str, gain: float, c_d: float) -> Observer:
     if kind == "momentum":
         return MomentumObserver(gain, c_d)
     raise ValueError(f"unknown observer {kind!r}: expected 'ndo' or 'momentum'")
+
+
+class GuardState(NamedTuple):
+    inner: tuple
+    hist: tuple  # per joint: the last HISTORY estimates while it moved (newest last)
+    still_for: tuple[int, int, int]  # samples each joint has been still
+
+
+class StillJointGuard:
+    """Wrap an observer for joints held still by their brake (stick), where τ_in is unobservable.
+
+    A still joint's brake supplies an unknown holding torque λ_i with |λ_i| ≤ u_i (u_i the
+    commanded magnitude), so only the sum s_i = τ_in,i + λ_i is observable: the inner observer is
+    fed τ_a,i = 0 for still joints and estimates s_i. The output for a still joint is the last
+    moving estimate extrapolated linearly (slope over ``window`` samples), clipped to the feasible
+    interval [s_i − u_i, s_i + u_i]. The other joints are untouched (exactly, for the decoupled
+    momentum observer). With the brakes released (u = 0) the guard changes nothing.
+    """
+
+    HISTORY = 6
+
+    def __init__(self, inner: Observer, eps: float = 2e-3, window: int = 5) -> None:
+        if not 1 <= window < self.HISTORY:
+            raise ValueError(f"window must be in 1..{self.HISTORY - 1}, got {window}")
+        self.inner = inner
+        self.name = inner.name
+        self.gain = inner.gain
+        self.eps = float(eps)
+        self.window = int(window)
+
+    def init(self, terms: JointTerms) -> GuardState:
+        z = (0.0,) * self.HISTORY
+        return GuardState(self.inner.init(terms), (z, z, z), (0, 0, 0))
+
+    def step(self, state: GuardState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+             ) -> tuple[GuardState, mat3.Vec3]:
+        qd = terms.theta_dot
+        still = [abs(qd[i]) <= self.eps and tau_a[i] != 0.0 for i in range(3)]
+        fed = tuple(0.0 if still[i] else tau_a[i] for i in range(3))
+        inner, s = self.inner.step(state.inner, terms, fed, dt)
+        out, hist, count = [], [], []
+        w = self.window
+        for i in range(3):
+            h = state.hist[i]
+            if still[i]:
+                n = state.still_for[i] + 1
+                prior = h[-1] + (h[-1] - h[-1 - w]) / w * n
+                u = abs(tau_a[i])
+                out.append(min(max(prior, s[i] - u), s[i] + u))
+                hist.append(h)
+                count.append(n)
+            else:
+                out.append(s[i])
+                hist.append(h[1:] + (s[i],))
+                count.append(0)
+        return GuardState(inner, tuple(hist), tuple(count)), (out[0], out[1], out[2])

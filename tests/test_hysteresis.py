@@ -17,9 +17,9 @@ IMAX, TMAX = PAPER.brake_max_current, PAPER.brake_max_torque
 
 def test_linear_map():
     m = hy.LinearBrakeMap(PAPER)
-    assert m.init() is None
-    st, cur = m.step(None, (0.0, -0.1, 2 * TMAX))
-    assert st is None
+    assert m.init() == (0.0, 0.0, 0.0)
+    st, cur = m.step(m.init(), (0.0, -0.1, 2 * TMAX))
+    assert m.torque(st) == pytest.approx((0.0, 0.1, TMAX))  # the torque the host expects
     assert cur == pytest.approx((0.0, 0.1 / TMAX * IMAX, IMAX))  # |τ|, clipped at τ_max
     assert m((0.05, 0.05, 0.05)) == pytest.approx((0.05 * IMAX / TMAX,) * 3)
 
@@ -135,3 +135,13 @@ def test_calibrate_on_an_ideal_brake_finds_the_linear_map():
     assert rep["validation_max_pct"] < 100.0 / n + 0.5
     i = np.linspace(0, IMAX, 500)
     np.testing.assert_allclose(model.predict(i), TMAX * i / IMAX, atol=TMAX / n)
+
+
+def test_calibration_measures_the_drag_instead_of_fitting_it():
+    from firmware_sim.brake import BrakeConfig, ParticleBrake
+
+    brake = ParticleBrake(PAPER, hysteresis=True)
+    model, rep = hy.calibrate(brake, PAPER, n=12, lag=False)
+    truth = BrakeConfig().drag_torque  # only to check: the host reads it from its measurement
+    assert model.offset == pytest.approx(truth, rel=1e-6)
+    assert rep["drag_Nm"] == model.offset

@@ -1,11 +1,14 @@
 """Offline runner: the plant (truth) and the host's ControlStep, sample by sample, no bus.
 
 The same ControlStep the daemon runs; only the shell differs. Each sample k:
-measure θ, θ̇ → ControlStep → hold the brake command → integrate the plant over one period.
+measure θ, θ̇ (and the true hand force, the "force sensor") → ControlStep → the brake node's
+model turns the current command into torque magnitudes → integrate the plant over one period.
+Scenarios with no desired force (S1, S2) run in free motion: no controller, brakes released.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,13 +17,18 @@ import numpy as np
 
 from estimator import mat3
 from estimator.control_step import ControlStep, Measurement
+from estimator.force_approx import ForceApproximation
+from estimator.hysteresis import LinearBrakeMap, calibrate
 from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
+from firmware_sim.brake import ParticleBrake
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
 
 ESTIMATORS = ("ndo", "ndo_best", "momentum")
+KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
+        "tau_expected", "tau_brake", "F_disp", "F_disp_true")
 
 
 @dataclass
@@ -32,13 +40,20 @@ class RunResult:
     x: np.ndarray
     theta: np.ndarray
     theta_dot: np.ndarray
-    F_true: np.ndarray
-    F_hat: np.ndarray
-    tau_true: np.ndarray
+    F_true: np.ndarray  # hand force on the handle [N]
+    F_hat: np.ndarray  # its estimate [N]
+    tau_true: np.ndarray  # J⁻ᵀ F_true [N·m]
     tau_hat: np.ndarray
-    F_d: np.ndarray
-    tau_cmd: np.ndarray
+    F_d: np.ndarray  # desired device force [N]
+    tau_cmd: np.ndarray  # brake torque the host asked for (signed) [N·m]
+    tau_expected: np.ndarray  # brake torque the host's brake model expects (signed) [N·m]
+    tau_brake: np.ndarray  # brake torque the plant applied [N·m]
+    F_disp: np.ndarray  # controller output Jᵀτ with the input it used [N]
+    F_disp_true: np.ndarray  # controller output on the same state with the true force [N]
     wall_s: float
+    controlled: bool = False
+    user_force: str = "observer"
+    compensated: bool = False
 
     @property
     def realtime_factor(self) -> float:
@@ -60,12 +75,32 @@ def scenario_params(scn: Scenario, base: DeviceParams = PAPER) -> DeviceParams:
     return base if scn.gravity else base.without_gravity()
 
 
+def brake_for(scn: Scenario, params: DeviceParams) -> ParticleBrake:
+    """The simulated brake: hysteretic particle brake (S5/S6) or the ideal linear one."""
+    return ParticleBrake(params, hysteresis=True) if scn.hysteresis else ParticleBrake.ideal(params)
+
+
+@functools.lru_cache(maxsize=4)
+def identified_host_model(params: DeviceParams, n: int = 24):
+    """(model, report): the host's own Preisach model and coil lag, identified (NNLS) from
+    current sweeps run on the emulated brake — never read from the simulator's parameters."""
+    return calibrate(ParticleBrake(params, hysteresis=True), params, n=n)
+
+
+def host_brake_map(scn: Scenario, params: DeviceParams, compensated: bool, dt: float):
+    if compensated:
+        return identified_host_model(params)[0].compensator(dt)
+    return LinearBrakeMap(params)
+
+
 def run_scenario(
     scn: Scenario,
     estimator: str = "momentum",
     params: DeviceParams | None = None,
     progress: Callable[[int, int], None] | None = None,
     observer=None,
+    user_force: str = "observer",
+    compensated: bool = False,
 ) -> RunResult:
     params = params or scenario_params(scn)
     obs = observer or observer_for(scn, estimator, params)
@@ -74,9 +109,16 @@ def run_scenario(
     plant = Plant(params, scn.start, substeps=scn.plant_substeps)
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
-    step = ControlStep(params, obs, dt=dt)
+    controlled = not scn.desired.is_zero
+    if controlled:
+        step = ControlStep(params, obs, dt=dt, controller=ForceApproximation(params, dt=dt),
+                           brake_map=host_brake_map(scn, params, compensated, dt),
+                           user_force=user_force)
+        brake = brake_for(scn, params)
+    else:
+        step = ControlStep(params, obs, dt=dt)
+        brake = None
 
-    keys = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd")
     rows: list[tuple] = []
     append = rows.append
     theta, qd = plant.joint_state()
@@ -88,18 +130,22 @@ def run_scenario(
         t = k * dt
         ps = plant.state
         theta, qd = plant.joint_state()
-        F_d = desired(t)
-        state, cmd, tel = step.step(state, Measurement(t, theta, qd), F_d)
         F_true = op.force(t, ps.x, ps.xdot)
+        state, cmd, tel = step.step(state, Measurement(t, theta, qd, F_true), desired(t))
         tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
-        append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, F_d, cmd.tau))
-        if k < n - 1:
-            plant.step(dt, op, cmd.tau)
+        if brake is not None:
+            plant.step_brakes(dt, op, brake.step(cmd.current, dt))
+        else:
+            plant.step(dt, op)
+        F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
+        append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
+                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true))
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(n, n)
-    arr = np.array(rows, dtype=float)  # (n, 9, 3)
-    out = {key: arr[:, i, :] for i, key in enumerate(keys)}
-    return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, **out)
+    arr = np.array(rows, dtype=float)  # (n, len(KEYS), 3)
+    out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
+    return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
+                     user_force=user_force, compensated=compensated, **out)
