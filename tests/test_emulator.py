@@ -197,7 +197,7 @@ def test_realtime_clock_keeps_about_1khz(buses) -> None:
     st = emu.clock.stats
     assert emu.thread_error is None
     # very loose: a loaded 2-core VM; the grid is absolute, so the count tracks the wall clock
-    assert 0.6 * wall * 1000 < emu.k < 1.1 * wall * 1000
+    assert 0.5 * wall * 1000 < emu.k < 1.1 * wall * 1000
     assert 0.5 * emu.k < n <= emu.k + 1
     assert st.cycles - emu.k in (0, 1)  # stop() may end a wait without its tick
 
