@@ -45,6 +45,13 @@ MAX_OUTBUF = 4 << 20  # bytes queued for one slow client before its frames are d
 CLIENT_SNDBUF: int | None = None  # SO_SNDBUF for client sockets; None keeps the kernel's autotuning
 
 
+#: hex byte as python-can ("a", "ff") or others ("0A", "FF") write it -> the daemon's "%02X"
+_HEX = {}
+for _v in range(256):
+    for _t in {f"{_v:x}", f"{_v:X}", f"{_v:02x}", f"{_v:02X}"}:
+        _HEX[_t.encode()] = f"{_v:02X}".encode()
+
+
 @dataclass
 class HubStats:
     clients: int = 0  # connected now
@@ -168,11 +175,12 @@ class Hub:
 
     def _next_timeout(self) -> float | None:
         """Wake up in time to admit the next joining client."""
-        now = time.monotonic()
         pending = [c.ready_at for c in self._clients.values() if c.raw and not c.joined]
-        return max(0.0, min(pending) - now) if pending else None
+        return max(0.0, min(pending) - time.monotonic()) if pending else None
 
     def _admit_joiners(self) -> None:
+        if all(c.joined or not c.raw for c in self._clients.values()):
+            return
         now = time.monotonic()
         for client in list(self._clients.values()):
             if client.raw and not client.joined and client.ready_at <= now:
@@ -235,7 +243,7 @@ class Hub:
         if not data:
             self._drop(client, "closed by peer")
             return
-        with contextlib.suppress(OSError):  # ack at once, like python-can's tcp_tune, for latency
+        with contextlib.suppress(OSError):  # ack at once (as python-can's tcp_tune does): no Nagle stalls
             client.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
         buf = client.inbuf
         buf += data
@@ -349,21 +357,20 @@ class Hub:
         # < send ID LEN b0 b1 ... >: trust the bytes given, check LEN against them (decimal per the
         # protocol, python-can writes hex; both agree for classical DLC 0..8)
         try:
-            can_id = parts[1].decode("ascii").upper()
+            can_id = parts[1].upper()
             int(can_id, 16)
             n = int(parts[2], 16)
-            payload = b"".join(b"%02X" % int(b, 16) for b in parts[3:])
-        except (IndexError, ValueError, UnicodeDecodeError):
+            payload = b"".join([_HEX[b] for b in parts[3:]])
+        except (IndexError, ValueError, KeyError):
             self._bad(sender, b" ".join(parts))
             return
-        nbytes = len(parts) - 3
-        if nbytes != n or n > 8 or len(can_id) not in (3, 8) or any(len(b) > 2 for b in parts[3:]):
+        if len(parts) - 3 != n or n > 8 or len(can_id) not in (3, 8):
             self._bad(sender, b" ".join(parts))
             return
         self.stats.frames_in += 1
         t = time.time()
         secs = int(t)
-        line = b"< frame %s %d.%06d %s >" % (can_id.encode(), secs, int((t - secs) * 1e6), payload)
+        line = b"< frame %s %d.%06d %s >" % (can_id, secs, int((t - secs) * 1e6), payload)
         for client in list(self._clients.values()):
             if client is sender or not client.raw:
                 continue

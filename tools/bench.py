@@ -16,6 +16,7 @@ from pathlib import Path
 
 #: bench name -> (module:function, one-line help)
 BENCHES = {
+    "bus": ("tools.bench_bus:run", "hub round trip and throughput, CAN bus load (schedule and capture)"),
     "offline": ("tools.bench_offline:run", "offline pipeline (plant + observers [+ brakes + controller])"),
     "controller": ("tools.bench_controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
     "brake": ("firmware_sim.brake:bench_brake", "Preisach brake and host compensator, µs per 1 ms sample"),
