@@ -51,17 +51,14 @@ _TRUTH_MAX = 32.767  # N, the TRUTH frame's range
 _MAX_BLOCK = 0.05  # s; longest blocking receive, so stop() is seen promptly
 
 
-def brake_joint_torque(theta_dot: Vec3, u: Vec3) -> Vec3:
-    """Signed joint torque of the brakes: τ_i = −sign(θ̇_i)·u_i (a still joint gets none).
+def apply_brakes(plant: Plant, dt: float, operator: Operator, u: Vec3) -> Vec3:
+    """Integrate one sample with brake torque magnitudes u ≥ 0; returns the signed joint torque applied.
 
-    The ONE place the brake magnitudes become a plant input; it goes away when the plant takes the
-    magnitudes itself (Plant.step_brakes, with stick–slip).
+    The ONE place the brake magnitudes become a plant input. ``Plant.step_brakes`` does stick–slip:
+    a sliding joint gets −sign(θ̇_i)·u_i, a still joint whatever |τ_i| ≤ u_i holds it.
     """
-    return (-_sign(theta_dot[0]) * u[0], -_sign(theta_dot[1]) * u[1], -_sign(theta_dot[2]) * u[2])
-
-
-def _sign(v: float) -> float:
-    return 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
+    plant.step_brakes(dt, operator, u)
+    return plant.brake_torque
 
 
 def resolve_scenario(scenario: int | str | Scenario) -> Scenario:
@@ -241,9 +238,8 @@ class Emulator:
             ps = plant.state
             theta, qd = plant.joint_state()
             F = op.force(ps.t, ps.x, ps.xdot)
-            tau = brake_joint_torque(qd, u)
             try:
-                plant.step(dt, op, tau)
+                tau = apply_brakes(plant, dt, op, u)
             except WorkspaceError as err:
                 self._workspace_fault(err)
             else:
@@ -344,5 +340,5 @@ class Emulator:
                 return False
 
 
-__all__ = ["Emulator", "LockstepClock", "RealTimeClock", "brake_joint_torque", "resolve_scenario",
+__all__ = ["Emulator", "LockstepClock", "RealTimeClock", "apply_brakes", "resolve_scenario",
            "TRUTH_KEYS"]

@@ -23,7 +23,7 @@ from driver.protocol import (
 from estimator.params import PAPER
 from estimator.scenario import Scenario
 from estimator.waveforms import Axis, Profile3, Step
-from firmware_sim.emulator import Emulator, brake_joint_torque
+from firmware_sim.emulator import Emulator
 
 _chan = itertools.count()
 
@@ -125,10 +125,16 @@ def test_frames_agree_with_the_recorded_truth(buses) -> None:
             assert -1e-12 <= err < lsb
         assert tru[k].counter == s.counter
         np.testing.assert_allclose(tru[k].force, tr["F_user"][k], atol=0.6e-3)
-    # the signed torque opposes the joint motion with the brake's magnitude
+    # the brakes only dissipate and never exceed their magnitude; a sliding joint gets all of it
     tau, qd, u = tr["tau_brake"], tr["theta_dot"], tr["u"]
-    assert np.all(tau * qd <= 0.0)
-    np.testing.assert_allclose(np.abs(tau)[np.abs(qd) > 0], u[np.abs(qd) > 0])
+    # against the rate at the step's end: a joint that stops within a step is held from its start
+    # (the plant removes its velocity first), then |τ| ≤ u holds it; a held θ̇ is ≈ 1e-16, not 0
+    assert np.all(tau[:-1] * qd[1:] <= 1e-12)
+    assert np.all(np.abs(tau) <= u + 1e-12)
+    a, b = qd[:-1], qd[1:]
+    sliding = (a * b > 0) & (np.abs(a) > 0.05) & (np.abs(b) > 0.05)  # moving through the whole step
+    assert sliding.sum() > 50
+    np.testing.assert_allclose(np.abs(tau[:-1])[sliding], u[:-1][sliding])
     np.testing.assert_allclose(u[5:], 0.1 * PAPER.brake_max_torque / PAPER.brake_max_current)
 
 
@@ -149,10 +155,6 @@ def test_brakes_dissipate_energy() -> None:
 
     free, braked = kinetic_after(0.0), kinetic_after(0.02)
     assert free > 0 and braked < 0.5 * free
-
-
-def test_brake_joint_torque_opposes_motion() -> None:
-    assert brake_joint_torque((1.0, -2.0, 0.0), (0.1, 0.2, 0.3)) == (-0.1, 0.2, 0.0)
 
 
 def test_workspace_exit_is_reported_not_clamped(buses) -> None:
