@@ -59,8 +59,8 @@ def _bits(value: int, width: int) -> list[int]:
     return [(value >> (width - 1 - k)) & 1 for k in range(width)]
 
 
-def exact_bits(can_id: int, data: bytes, extended: bool = False) -> int:
-    """Length on the wire of this exact data frame: real CRC-15, real stuff bits, + 3-bit IFS."""
+def stuffed_stream(can_id: int, data: bytes, extended: bool = False) -> tuple[list[int], list[int]]:
+    """(unstuffed, stuffed) bits from SOF to the end of the CRC of a classical data frame (0 = dominant)."""
     n = len(data)
     if n > 8:
         raise ValueError(f"classical CAN carries 0..8 data bytes, not {n}")
@@ -70,16 +70,23 @@ def exact_bits(can_id: int, data: bytes, extended: bool = False) -> int:
         head = [0] + _bits(can_id, 11) + [0, 0, 0]
     body = head + _bits(n, 4) + [bit for byte in data for bit in _bits(byte, 8)]
     body += _bits(_crc15(body), 15)
-    stuff, run, last = 0, 0, None
+    out: list[int] = []
+    run, last = 0, None
     for b in body:
+        out.append(b)
         if b == last:
             run += 1
         else:
             run, last = 1, b
         if run == 5:  # insert the complement; it starts a new run of length 1
-            stuff += 1
+            out.append(1 - b)
             run, last = 1, 1 - b
-    return len(body) + stuff + 13  # CRC delimiter, ACK slot + delimiter, EOF 7, IFS 3
+    return body, out
+
+
+def exact_bits(can_id: int, data: bytes, extended: bool = False) -> int:
+    """Length on the wire of this exact data frame: real CRC-15, real stuff bits, + 3-bit IFS."""
+    return len(stuffed_stream(can_id, data, extended)[1]) + 13  # CRC delim, ACK 2, EOF 7, IFS 3
 
 
 def schedule(truth: bool = False, dbc: str | Path = DBC_PATH) -> list[tuple[str, int, float]]:
