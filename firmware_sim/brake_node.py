@@ -209,7 +209,9 @@ class BrakeNode:
             f |= FAULT_REJECTED
         if not self.latched and self.watchdog == WATCHDOG_OK and max(self.setpoint) > self.max_current:
             f |= FAULT_OVERCURRENT
-        return BrakeStatus(self.currents, f, self.watchdog)
+        # "measured" current: the model's coil current if it has one (coil lag), else the driven one
+        measured = getattr(self.brake, "coil_current", self.currents)
+        return BrakeStatus(measured, f, self.watchdog)
 
     def heartbeat(self) -> Frame:
         return self.ids.heartbeat_brake, encode_heartbeat(Heartbeat(self.state, self.fw, self.rejected_total))

@@ -37,6 +37,7 @@ from estimator.kinematics import WorkspaceError
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario, paper_scenarios
 
+from .brake import ParticleBrake
 from .brake_node import BrakeModel, BrakeNode
 from .clock import Clock, LockstepClock, RealTimeClock, make_clock
 from .encoder_node import EncoderNode, Frame
@@ -59,6 +60,12 @@ def apply_brakes(plant: Plant, dt: float, operator: Operator, u: Vec3) -> Vec3:
     """
     plant.step_brakes(dt, operator, u)
     return plant.brake_torque
+
+
+def default_brake(scn: Scenario, params: DeviceParams) -> BrakeModel:
+    """The brake the offline runner uses too (tools/runner.brake_for): hysteretic particle brake when
+    the scenario asks for hysteresis, else the ideal linear one — so HIL and offline results agree."""
+    return ParticleBrake(params, hysteresis=True) if scn.hysteresis else ParticleBrake.ideal(params)
 
 
 def resolve_scenario(scenario: int | str | Scenario) -> Scenario:
@@ -119,6 +126,8 @@ class Emulator:
         self.operator = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
         bits = params.encoder_bits if encoder_bits is None else encoder_bits
         self.encoder = EncoderNode(self.ids, bits, tuple(encoder_offsets), boot_samples)
+        if brake is None:
+            brake = default_brake(scn, params)
         self.brake = BrakeNode(self.ids, params, brake, watchdog_samples=w, boot_samples=boot_samples)
         self.faults = FaultInjector(faults)
         self.truth_frames = bool(truth_frames)
@@ -340,5 +349,5 @@ class Emulator:
                 return False
 
 
-__all__ = ["Emulator", "LockstepClock", "RealTimeClock", "apply_brakes", "resolve_scenario",
+__all__ = ["Emulator", "LockstepClock", "RealTimeClock", "apply_brakes", "default_brake", "resolve_scenario",
            "TRUTH_KEYS"]

@@ -226,3 +226,28 @@ def test_two_devices_share_a_bus() -> None:
     finally:
         for bus in buses:
             bus.shutdown()
+
+
+def test_hysteresis_scenario_gets_the_particle_brake_and_status_shows_coil_lag(buses) -> None:
+    from driver.protocol import decode_brake_status
+    from firmware_sim.brake import ParticleBrake
+
+    dev, host = buses
+    ids = NodeIds()
+    scn = Emulator(dev, 1).scenario.with_(hysteresis=True)
+    emu = Emulator(dev, scn, ids=ids, lockstep_timeout=0.0, boot_samples=1)
+    assert isinstance(emu.brake.brake, ParticleBrake) and emu.brake.brake.hysteresis
+    assert not Emulator(dev, 1).brake.brake.hysteresis  # no hysteresis asked: the ideal brake
+    emu.begin()
+    status = {}
+    for i in range(31):
+        send_cmd(host, ids, (0.3, 0.3, 0.3), i)
+        emu.run_for(1)
+        while (m := host.recv(0)) is not None:
+            if m.arbitration_id == ids.brake_status:
+                status[i] = decode_brake_status(bytes(m.data)).currents
+    # commands drive the coil from sample 1 on; the status of sample 20 follows 20 steps of a
+    # first-order lag with τ = 20 ms: I = 0.3 A · (1 − e^(−20 ms / 20 ms))
+    want = 0.3 * (1 - math.exp(-1.0))
+    assert status[20] == pytest.approx((want,) * 3, abs=2e-4)
+    assert status[30][0] == pytest.approx(0.3 * (1 - math.exp(-1.5)), abs=2e-4)
