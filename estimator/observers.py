@@ -152,14 +152,15 @@ class StillJointGuard:
     A still joint's brake supplies an unknown holding torque λ_i with |λ_i| ≤ u_i (u_i the
     commanded magnitude), so only the sum s_i = τ_in,i + λ_i is observable: the inner observer is
     fed τ_a,i = 0 for still joints and estimates s_i. The output for a still joint is the last
-    moving estimate extrapolated linearly (slope over ``window`` samples), clipped to the feasible
+    moving estimate extrapolated linearly (slope over the last ``window`` samples: short, so the
+    curvature of a smooth force biases it little), clipped to the feasible
     interval [s_i − u_i, s_i + u_i]. The other joints are untouched (exactly, for the decoupled
     momentum observer). With the brakes released (u = 0) the guard changes nothing.
     """
 
     HISTORY = 6
 
-    def __init__(self, inner: Observer, eps: float = 2e-3, window: int = 5) -> None:
+    def __init__(self, inner: Observer, eps: float = 2e-3, window: int = 2) -> None:
         if not 1 <= window < self.HISTORY:
             raise ValueError(f"window must be in 1..{self.HISTORY - 1}, got {window}")
         self.inner = inner

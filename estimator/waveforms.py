@@ -9,7 +9,11 @@ the jump (t ≥ edge).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._jit import njit
 
 _EPS = 1e-9  # time rounding, so an edge that falls on a sample is taken as after the jump
 
@@ -119,16 +123,59 @@ class Axis:
         return sorted({e for w in self.terms for e in w.edges(duration)})
 
 
+# compiled form: one row per term (axis, kind, amplitude, frequency, phase, offset, t0, duration)
+_SINE, _SQUARE, _STEP, _RAMP = 0, 1, 2, 3
+
+
+def _rows(axis: int, w) -> list[tuple]:
+    if isinstance(w, Sine):
+        return [(axis, _SINE, w.amplitude, w.frequency, w.phase, w.offset, 0.0, 0.0)]
+    if isinstance(w, Square):
+        return [(axis, _SQUARE, w.amplitude, w.frequency, w.phase, w.offset, 0.0, 0.0)]
+    if isinstance(w, Multisine):
+        ph = w.phases or (0.0,) * len(w.amplitudes)
+        return [(axis, _SINE, a, f, p, 0.0, 0.0, 0.0)
+                for a, f, p in zip(w.amplitudes, w.frequencies, ph, strict=True)]
+    if isinstance(w, Step):
+        return [(axis, _STEP, w.amplitude, 0.0, 0.0, 0.0, w.time, 0.0)]
+    if isinstance(w, RampIn):
+        return [(axis, _RAMP, w.amplitude, 0.0, 0.0, 0.0, w.start, w.duration)]
+    raise TypeError(f"unknown waveform {w!r}")
+
+
+@njit
+def _eval_table(T: np.ndarray, t: float) -> tuple:
+    out = [0.0, 0.0, 0.0]
+    for r in range(T.shape[0]):
+        ax, kind, a = int(T[r, 0]), int(T[r, 1]), T[r, 2]
+        if kind == _SINE:
+            v = T[r, 5] + a * math.sin(2.0 * math.pi * T[r, 3] * t + T[r, 4])
+        elif kind == _SQUARE:
+            u = (T[r, 3] * t + T[r, 4] / (2.0 * math.pi) + _EPS) % 1.0
+            v = T[r, 5] + (a if u < 0.5 else -a)
+        elif kind == _STEP:
+            v = a if t + _EPS >= T[r, 6] else 0.0
+        else:
+            v = 0.0 if t <= T[r, 6] else a * min(1.0, (t - T[r, 6]) / T[r, 7])
+        out[ax] += v
+    return (out[0], out[1], out[2])
+
+
 @dataclass(frozen=True)
 class Profile3:
-    """A force vector of time: one ``Axis`` per world axis."""
+    """A force vector of time: one ``Axis`` per world axis (evaluated by a compiled kernel)."""
 
     x: Axis = Axis()
     y: Axis = Axis()
     z: Axis = Axis()
+    _table: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        rows = [r for i, ax in enumerate((self.x, self.y, self.z)) for w in ax.terms for r in _rows(i, w)]
+        object.__setattr__(self, "_table", np.array(rows, dtype=float).reshape(-1, 8))
 
     def __call__(self, t: float) -> tuple[float, float, float]:
-        return (self.x(t), self.y(t), self.z(t))
+        return _eval_table(self._table, t)
 
     def edges(self, duration: float) -> list[float]:
         """Discontinuities in [0, duration]; t = 0 counts when the force jumps from rest."""

@@ -207,3 +207,10 @@ def bench_brake(args=None, calls: int = 5000) -> dict:
     lm = LinearBrakeMap(p)
     out["linear_map_step_us"] = _median_us(lambda k: lm.step(None, (tau[k], tau[k], tau[k])), calls)
     return out
+
+
+def brake_for_scenario(hysteresis: bool, params: DeviceParams) -> ParticleBrake:
+    """The simulated brake a scenario runs on, for the offline runner and the emulator alike:
+    the hysteretic particle brake when the scenario asks for hysteresis, else the ideal one."""
+    return ParticleBrake(params, hysteresis=True) if hysteresis else ParticleBrake.ideal(params)
+

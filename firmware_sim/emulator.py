@@ -37,7 +37,7 @@ from estimator.kinematics import WorkspaceError
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario, paper_scenarios
 
-from .brake import ParticleBrake
+from .brake import brake_for_scenario
 from .brake_node import BrakeModel, BrakeNode
 from .clock import Clock, LockstepClock, RealTimeClock, make_clock
 from .encoder_node import EncoderNode, Frame
@@ -63,9 +63,8 @@ def apply_brakes(plant: Plant, dt: float, operator: Operator, u: Vec3) -> Vec3:
 
 
 def default_brake(scn: Scenario, params: DeviceParams) -> BrakeModel:
-    """The brake the offline runner uses too (tools/runner.brake_for): hysteretic particle brake when
-    the scenario asks for hysteresis, else the ideal linear one — so HIL and offline results agree."""
-    return ParticleBrake(params, hysteresis=True) if scn.hysteresis else ParticleBrake.ideal(params)
+    """The brake the offline runner uses too, so HIL and offline results agree."""
+    return brake_for_scenario(scn.hysteresis, params)
 
 
 def resolve_scenario(scenario: int | str | Scenario) -> Scenario:

@@ -68,3 +68,21 @@ def test_waveforms_against_closed_forms():
     assert RampIn(1.0, 0.5)(0.25) == pytest.approx(0.5) and RampIn(1.0, 0.5)(2.0) == 1.0
     with pytest.raises(ValueError):
         Multisine((1.0,), (1.0, 2.0))
+
+
+def test_compiled_profile_equals_the_waveform_objects():
+    import random
+
+    from estimator.waveforms import Axis, Profile3
+
+    rnd = random.Random(3)
+    kinds = [lambda: Sine(rnd.uniform(-2, 2), rnd.uniform(0.1, 5), rnd.uniform(0, 6), rnd.uniform(-1, 1)),
+             lambda: Square(rnd.uniform(-2, 2), rnd.uniform(0.1, 5), rnd.uniform(0, 6), rnd.uniform(-1, 1)),
+             lambda: Multisine((rnd.uniform(0, 1), rnd.uniform(0, 1)), (1.0, rnd.uniform(2, 9))),
+             lambda: Step(rnd.uniform(-1, 1), rnd.uniform(0, 1)),
+             lambda: RampIn(rnd.uniform(-1, 1), rnd.uniform(0.1, 1), rnd.uniform(0, 0.5))]
+    for _ in range(30):
+        axes = [Axis(tuple(rnd.choice(kinds)() for _ in range(rnd.randint(0, 3)))) for _ in range(3)]
+        prof = Profile3(*axes)
+        for t in [rnd.uniform(0, 2) for _ in range(20)] + [0.0, 0.5, 1.0]:
+            assert prof(t) == pytest.approx(tuple(sum(w(t) for w in ax.terms) for ax in axes), abs=1e-12)

@@ -58,3 +58,77 @@ def plot_observer_run(results: list, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_control_run(results: list, path: str | Path) -> Path:
+    """Figs. 5–6 style, one PNG: (a–c) force vs estimates, (e–g) controller output with the true
+    vs the estimated user force, (i–k) brake torque asked vs applied, (d) direction error,
+    (h) magnitude error, (l) normalised torque error |τ_applied| − |τ_asked| over τ_max."""
+    path = Path(path)
+    plain = [r for r in results if not r.compensated]
+    comp = [r for r in results if r.compensated]
+    r0 = plain[0]
+    main = next((r for r in plain if r.estimator == "momentum"), plain[-1])
+    main_c = next((r for r in comp if r.estimator == main.estimator), None)
+    t = r0.t
+    fig, ax = plt.subplots(4, 3, figsize=(15, 12), sharex=True)
+    for i, name in enumerate("xyz"):
+        a = ax[0, i]
+        a.plot(t, r0.F_true[:, i], "k", lw=1.6, label="true")
+        for r in plain:
+            a.plot(t, r.F_hat[:, i], lw=0.9, color=COLORS.get(r.estimator), label=r.estimator)
+        a.set_ylabel(f"$F_{name}$ [N]")
+        a.set_title(f"({'abc'[i]}) user force, {name}", fontsize=9, loc="left")
+        b = ax[1, i]
+        b.plot(t, main.F_d[:, i], color="0.6", lw=1.0, ls="--", label="desired $F_d$")
+        b.plot(t, main.F_disp_true[:, i], "k", lw=1.4, label="controller, true input")
+        b.plot(t, main.F_disp[:, i], lw=0.9, color=COLORS.get(main.estimator),
+               label=f"controller, {main.estimator} estimate")
+        b.set_ylabel(f"$F_{{out,{name}}}$ [N]")
+        b.set_title(f"({'efg'[i]}) controller output, {name}", fontsize=9, loc="left")
+        c = ax[2, i]
+        c.plot(t, np.abs(main.tau_cmd[:, i]), "k", lw=1.2, label="asked |τ|")
+        c.plot(t, np.abs(main.tau_brake[:, i]), lw=0.9, color="tab:red",
+               label="applied |τ|" + (" (uncompensated)" if main.scenario.hysteresis else ""))
+        if main_c is not None:
+            c.plot(t, np.abs(main_c.tau_brake[:, i]), lw=0.9, color="tab:green",
+                   label="applied |τ| (compensated)")
+        c.set_ylabel(rf"$|\tau_{i + 1}|$ [N·m]")
+        c.set_title(f"({'ijk'[i]}) brake {i + 1} torque", fontsize=9, loc="left")
+    for r in plain + comp:
+        lab = r.estimator + (" comp." if r.compensated else "")
+        ls = "--" if r.compensated else "-"
+        ax[3, 0].plot(t, direction_error_deg(r.F_true, r.F_hat), lw=0.7, ls=ls,
+                      color=COLORS.get(r.estimator), label=lab)
+        ax[3, 1].plot(t, magnitude_error_pct(r.F_true, r.F_hat), lw=0.7, ls=ls,
+                      color=COLORS.get(r.estimator), label=lab)
+    tmax = float(np.max(np.abs(main.tau_cmd))) or 1.0
+    for r in [main] + ([main_c] if main_c else []):
+        err = (np.abs(r.tau_brake) - np.abs(r.tau_cmd)).mean(axis=1) / tmax
+        ax[3, 2].plot(t, err, lw=0.8, color="tab:green" if r.compensated else "tab:red",
+                      label="compensated" if r.compensated else "uncompensated")
+    ax[3, 0].set_ylabel("direction error [deg]")
+    ax[3, 0].set_title("(d) angle between $F_{in}$ and $\\hat F$", fontsize=9, loc="left")
+    ax[3, 1].set_ylabel("magnitude error [%]")
+    ax[3, 1].set_title("(h) magnitude error", fontsize=9, loc="left")
+    ax[3, 2].set_ylabel("(|τ applied| − |τ asked|) / max [–]")
+    ax[3, 2].set_title("(l) normalised brake torque error (mean of 3)", fontsize=9, loc="left")
+    ax[3, 0].set_ylim(0, max(1.0, 1.5 * max(np.nanpercentile(direction_error_deg(r.F_true, r.F_hat), 95)
+                                            for r in plain)))
+    ax[3, 1].set_ylim(0, max(1.0, 1.5 * max(np.nanpercentile(magnitude_error_pct(r.F_true, r.F_hat), 95)
+                                            for r in plain)))
+    for a in ax[3]:
+        a.set_xlabel("time [s]")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
+    ax[1, 0].legend(fontsize=7, loc="upper right")
+    ax[2, 0].legend(fontsize=7, loc="upper right")
+    ax[3, 0].legend(fontsize=7, ncol=2, loc="upper right")
+    ax[3, 2].legend(fontsize=7, loc="upper right")
+    scn = r0.scenario
+    fig.suptitle(f"Scenario {scn.id}: {scn.name} (ideal sensing, 1 kHz)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -22,7 +22,7 @@ from estimator.hysteresis import LinearBrakeMap, calibrate
 from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
-from firmware_sim.brake import ParticleBrake
+from firmware_sim.brake import ParticleBrake, brake_for_scenario
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
 
@@ -75,11 +75,6 @@ def scenario_params(scn: Scenario, base: DeviceParams = PAPER) -> DeviceParams:
     return base if scn.gravity else base.without_gravity()
 
 
-def brake_for(scn: Scenario, params: DeviceParams) -> ParticleBrake:
-    """The simulated brake: hysteretic particle brake (S5/S6) or the ideal linear one."""
-    return ParticleBrake(params, hysteresis=True) if scn.hysteresis else ParticleBrake.ideal(params)
-
-
 @functools.lru_cache(maxsize=4)
 def identified_host_model(params: DeviceParams, n: int = 24):
     """(model, report): the host's own Preisach model and coil lag, identified (NNLS) from
@@ -114,7 +109,7 @@ def run_scenario(
         step = ControlStep(params, obs, dt=dt, controller=ForceApproximation(params, dt=dt),
                            brake_map=host_brake_map(scn, params, compensated, dt),
                            user_force=user_force)
-        brake = brake_for(scn, params)
+        brake = brake_for_scenario(scn.hysteresis, params)
     else:
         step = ControlStep(params, obs, dt=dt)
         brake = None
