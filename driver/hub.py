@@ -81,7 +81,7 @@ class Hub:
     """socketcand-rawmode bus hub on 127.0.0.1; ``start()`` runs it in a daemon thread."""
 
     def __init__(self, port: int = DEFAULT_PORT, channel: str = DEFAULT_CHANNEL,
-                 join_delay: float = 0.1) -> None:
+                 join_delay: float = 0.2) -> None:
         self.channel = channel
         self.join_delay = join_delay
         self.stats = HubStats()

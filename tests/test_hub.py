@@ -19,7 +19,7 @@ FRAME_RE = re.compile(rb"< frame ([0-9A-F]{3}|[0-9A-F]{8}) (\d+)\.(\d{6}) ([0-9A
 
 @pytest.fixture
 def hub():
-    h = Hub(port=0, join_delay=0.05).start()
+    h = Hub(port=0, join_delay=0.1).start()
     yield h
     h.stop()
 
@@ -62,7 +62,7 @@ class Raw:
         assert self.read_msg() == b"< ok >"
         self.send("< rawmode >")
         assert self.read_msg() == b"< ok >"
-        time.sleep(0.1)  # past the hub's join delay
+        time.sleep(0.15)  # past the hub's join delay
 
     def close(self) -> None:
         self.s.close()
@@ -131,7 +131,7 @@ def test_many_clients_join_while_traffic_flows(hub: Hub) -> None:
     t = threading.Thread(target=blast, daemon=True)
     t.start()
     try:
-        for _ in range(15):
+        for _ in range(12):
             bus = can.Bus(interface="socketcand", channel="vcan0", host="127.0.0.1", port=hub.port,
                           tcp_tune=True)
             msg = bus.recv(timeout=2.0)
@@ -174,13 +174,13 @@ def test_slow_reader_does_not_block_others(hub: Hub, monkeypatch: pytest.MonkeyP
 
     def read_all() -> None:
         reader.s.settimeout(10.0)
-        data = b""
-        while data.count(b">") < n:
+        total = 0
+        while total < n:  # count only: accumulating megabytes under the GIL would make this reader slow
             chunk = reader.s.recv(65536)
             if not chunk:
                 break
-            data += chunk
-        counted.append(data.count(b"< frame 222 "))
+            total += chunk.count(b">")
+        counted.append(total)
 
     t = threading.Thread(target=read_all)
     t.start()

@@ -101,7 +101,7 @@ def test_start_hub_in_process() -> None:
     a = transport.open_bus(parse(["--port", str(port), "--start-hub"]))
     b = transport.open_bus(parse(["--port", str(port)]))  # second client finds the hub running
     try:
-        time.sleep(0.15)  # the hub's join delay
+        time.sleep(0.25)  # the hub's join delay (frames would be held, not lost, anyway)
         b.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\xaa\xbb"))
         msg = a.recv(2.0)
         assert msg is not None and msg.arbitration_id == 0x7FF and bytes(msg.data) == b"\xaa\xbb"
