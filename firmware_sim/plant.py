@@ -191,6 +191,71 @@ def project_stuck(x: tuple, v: tuple, stuck: tuple, P: tuple, G: tuple) -> tuple
     return (v[0] - dv[0], v[1] - dv[1], v[2] - dv[2])
 
 
+@njit
+def release(x: tuple, v: tuple, u: tuple, F: tuple, modes: tuple, reversing: bool, P: tuple,
+            G: tuple) -> tuple:
+    """Break stuck joints away, one at a time, while their holding torque exceeds u_i.
+
+    A joint stopped mid-step (``reversing``) whose brake cannot hold it passes through zero
+    with no brake torque for this step (FREE), so its brake never pushes it along.
+    """
+    m = [modes[0], modes[1], modes[2]]
+    for _ in range(3):
+        _, _, tau = accel_modes(x, v, F, u, (m[0], m[1], m[2]), P, G)
+        worst, over = -1, 0.0
+        for i in range(3):
+            if m[i] == STUCK and abs(tau[i]) - u[i] > over:
+                worst, over = i, abs(tau[i]) - u[i]
+        if worst < 0:
+            break
+        if reversing:
+            m[worst] = FREE
+        else:
+            # held by +λ against a negative push: it moves negative, the brake opposes (+u)
+            m[worst] = SLIDE_NEG if tau[worst] > 0.0 else SLIDE_POS
+    return (m[0], m[1], m[2])
+
+
+@njit
+def brake_substep(x: tuple, v: tuple, h: float, f1: tuple, f2: tuple, f4: tuple, K: float, B: float,
+                  rest: tuple, u: tuple, prev: tuple, P: tuple, G: tuple) -> tuple:
+    """(status, x, ẋ, modes, τ_brake): one RK4 step with stick–slip (module docstring)."""
+    z3 = (0.0, 0.0, 0.0)
+    st, _, _, J, _ = evaluate(x, z3, False, G)
+    if st != OK:
+        return st, x, v, prev, z3
+    qd = mat3.matvec(J, v)
+    m = [0, 0, 0]
+    for i in range(3):
+        if u[i] <= 0.0:
+            m[i] = FREE
+        elif prev[i] == STUCK or qd[i] == 0.0:
+            m[i] = STUCK
+        else:
+            m[i] = SLIDE_POS if qd[i] > 0.0 else SLIDE_NEG
+    F1 = _hand(f1, x, v, K, B, rest)
+    modes = release(x, v, u, F1, (m[0], m[1], m[2]), False, P, G)
+    st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, P, G)
+    if st == OK:
+        st2, _, _, Jn, _ = evaluate(xn, z3, False, G)
+        if st2 == OK:
+            qn = mat3.matvec(Jn, vn)
+            r = [modes[0], modes[1], modes[2]]
+            changed = False
+            for i in range(3):
+                if (modes[i] == SLIDE_POS or modes[i] == SLIDE_NEG) and qn[i] * modes[i] < 0.0:
+                    r[i] = STUCK  # would reverse: it stopped inside this step
+                    changed = True
+            if changed:
+                v = project_stuck(x, v, (r[0] == STUCK, r[1] == STUCK, r[2] == STUCK), P, G)
+                modes = release(x, v, u, F1, (r[0], r[1], r[2]), True, P, G)
+                st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, P, G)
+    if st != OK:
+        return st, x, v, modes, tau
+    vn = project_stuck(xn, vn, (modes[0] == STUCK, modes[1] == STUCK, modes[2] == STUCK), P, G)
+    return OK, xn, vn, modes, tau
+
+
 class Plant:
     """Task-space RK4 integrator of the Delta; ``substeps`` RK4 steps per call to ``step``."""
 
@@ -226,73 +291,23 @@ class Plant:
         """Advance by ``dt`` with brake torque magnitudes u_i ≥ 0 [N·m] and stick–slip."""
         if min(u) < 0.0:
             raise ValueError(f"brake torque magnitudes must be ≥ 0 N·m, got {u}")
+        u = (float(u[0]), float(u[1]), float(u[2]))
         h = dt / self.substeps
         P, G = self.P, self.kin.G
         prof, K, B, rest = operator.profile, operator.K, operator.B, operator.rest
         t, x, v = self.state.t, self.state.x, self.state.xdot
+        modes = self.modes or (FREE, FREE, FREE)
         for _ in range(self.substeps):
-            f1, f2, f4 = prof(t), prof(t + 0.5 * h), prof(t + h - LEFT_LIMIT)
-            F1 = operator.force(t, x, v)
-            modes = self._modes(x, v, u, F1)
-            st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, P, G)
-            if st == OK:
-                qd_new = mat3.matvec(self.kin.jacobian_flat(xn), vn)
-                redo = list(modes)
-                for i in range(3):
-                    if modes[i] in (SLIDE_POS, SLIDE_NEG) and qd_new[i] * modes[i] < 0.0:
-                        redo[i] = STUCK  # would reverse: it stopped inside this step
-                if tuple(redo) != modes:
-                    stuck = tuple(m == STUCK for m in redo)
-                    v = project_stuck(x, v, stuck, P, G)
-                    redo = list(self._release(x, v, u, F1, tuple(redo), reversing=True))
-                    st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, tuple(redo), P, G)
-                    modes = tuple(redo)
+            st, x, v, modes, tau = brake_substep(x, v, h, prof(t), prof(t + 0.5 * h),
+                                                 prof(t + h - LEFT_LIMIT), K, B, rest, u, modes, P, G)
             if st != OK:
                 raise WorkspaceError(f"plant left the workspace during t = {t:.4f} s (x = {x} m)")
-            x, v = xn, project_stuck(xn, vn, tuple(m == STUCK for m in modes), P, G)
             self.modes = modes
             self.brake_torque = tau
             t += h
         self._pose = self._check(x, t)
         self.state = PlantState(t, x, v)
         return self.state
-
-    def _modes(self, x, v, u, F) -> tuple[int, int, int]:
-        """Brake modes at the start of a step from the joint rates and the previous modes."""
-        J = self.kin.jacobian_flat(x)
-        qd = mat3.matvec(J, v)
-        prev = self.modes or (FREE, FREE, FREE)
-        modes = []
-        for i in range(3):
-            if u[i] <= 0.0:
-                modes.append(FREE)
-            elif prev[i] == STUCK or qd[i] == 0.0:
-                modes.append(STUCK)
-            else:
-                modes.append(SLIDE_POS if qd[i] > 0.0 else SLIDE_NEG)
-        return self._release(x, v, u, F, tuple(modes))
-
-    def _release(self, x, v, u, F, modes, reversing: bool = False) -> tuple[int, int, int]:
-        """Break stuck joints away, one at a time, while their holding torque exceeds u_i.
-
-        A joint stopped mid-step (``reversing``) whose brake cannot hold it passes through zero
-        with no brake torque for this step (FREE), so its brake never pushes it along.
-        """
-        modes = list(modes)
-        for _ in range(3):
-            st, _, tau = accel_modes(x, v, F, u, tuple(modes), self.P, self.kin.G)
-            worst, over = -1, 0.0
-            for i in range(3):
-                if modes[i] == STUCK and abs(tau[i]) - u[i] > over:
-                    worst, over = i, abs(tau[i]) - u[i]
-            if worst < 0:
-                break
-            if reversing:
-                modes[worst] = FREE
-            else:
-                # held by +λ against a negative push: it moves negative, the brake opposes (+u)
-                modes[worst] = SLIDE_NEG if tau[worst] > 0.0 else SLIDE_POS
-        return (modes[0], modes[1], modes[2])
 
     # ------------------------------------------------------------------ readouts
     def joint_state(self) -> tuple[mat3.Vec3, mat3.Vec3]:
