@@ -25,7 +25,7 @@ from typing import NamedTuple
 from . import mat3
 from .dynamics import Dynamics
 from .force_approx import STILL_EPS
-from .kinematics import Kinematics
+from .kinematics import Kinematics, WorkspaceError
 from .observers import Observer, StillJointGuard
 from .params import HOME, DeviceParams
 
@@ -127,7 +127,10 @@ class ControlStep:
         vel, qd = self._rates(state.vel, meas)
         dt = meas.t - state.t
         xp, vp = state.x, state.xdot
-        x, J = self.kin.fk_flat(meas.theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]))
+        try:
+            x, J = self.kin.fk_flat(meas.theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]))
+        except WorkspaceError:  # a bad warm start (e.g. after a gap in the data): from home
+            x, J = self.kin.fk_flat(meas.theta, HOME)
         terms = self.dyn.terms(meas.theta, qd, x, J)
         obs, tau_hat = self.observer.step(state.obs, terms, state.tau_applied, self.dt)
         F_hat = mat3.matTvec(J, tau_hat)

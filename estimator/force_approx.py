@@ -85,7 +85,10 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
     c = mat3.matTvec(A, b)
     best = math.inf
     b0, b1, b2 = 0.0, 0.0, 0.0
-    for p in range(27):
+    # the all-free pattern (p = 26) first: if its solution is inside the box it is the optimum
+    # of this convex problem and the other 26 patterns need not be tried
+    for p in (26, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
+              22, 23, 24, 25):
         s = (p % 3, (p // 3) % 3, p // 9)  # 0 lower, 1 upper, 2 free
         v = [0.0, 0.0, 0.0]
         free = [False, False, False]
@@ -125,6 +128,7 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
         dt = mat3.matvec(Ri, (g[0] if free[0] else 0.0, g[1] if free[1] else 0.0,
                               g[2] if free[2] else 0.0))
         ok = True
+        inside = True
         tc = [t[0] + dt[0], t[1] + dt[1], t[2] + dt[2]]
         for i in range(3):
             if not free[i]:
@@ -134,6 +138,8 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
                 if not (lo[i] - tol <= tc[i] <= hi[i] + tol):
                     ok = False
                     break
+                if not (lo[i] <= tc[i] <= hi[i]):
+                    inside = False
                 tc[i] = min(max(tc[i], lo[i]), hi[i])
         if not ok:
             continue
@@ -142,6 +148,8 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
         if cost < best:
             best = cost
             b0, b1, b2 = tc[0], tc[1], tc[2]
+        if p == 26 and inside:
+            break  # interior optimum (see above)
     return (b0, b1, b2), best
 
 
