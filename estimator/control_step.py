@@ -3,7 +3,9 @@
 ``step(state, measurement, F_d) -> (state, command, telemetry)`` is a pure function: it owns no
 clock and no bus, and every input it depends on is in its arguments. Stages, in order:
 
-1. velocity — ideal (the measurement carries θ̇, as in the paper) or a velocity filter;
+1. velocity — ideal (the measurement carries θ̇, as in the paper), a velocity filter, or — with a
+   joint-state estimator as the observer (one that has ``rate(state)``, e.g. the augmented Kalman
+   filter) — that estimator's previous rate; it then updates θ̇ itself in stage 4;
 2. kinematics — Newton FK warm-started from the previous pose, J(x);
 3. model terms — M, C θ̇, G (``estimator.dynamics``);
 4. observer — τ̂_in from (θ, θ̇, τ_a), F̂ = Jᵀ τ̂; τ_a is the brake torque the host commanded
@@ -104,8 +106,14 @@ class ControlStep:
         self.scene = scene
         self.brake_map = brake_map
         self.user_force = user_force
+        #: the observer estimates the joint rates itself (from the angles and the model)
+        self.joint_state = hasattr(observer, "rate")
+        if self.joint_state and velocity is not None:
+            raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
 
-    def _rates(self, vel, meas: Measurement) -> tuple[tuple | None, mat3.Vec3]:
+    def _rates(self, vel, meas: Measurement, obs=None) -> tuple[tuple | None, mat3.Vec3]:
+        if self.joint_state:
+            return None, self.observer.rate(obs)
         if self.velocity is None:
             if meas.theta_dot is None:
                 raise ValueError("ideal sensing needs θ̇ in the measurement (no velocity filter)")
@@ -115,7 +123,7 @@ class ControlStep:
     def initial_state(self, meas: Measurement, x_guess: mat3.Vec3 = HOME) -> StepState:
         x, J = self.kin.fk_flat(meas.theta, x_guess)
         vel = self.velocity.init(meas.theta) if self.velocity is not None else None
-        qd = meas.theta_dot if self.velocity is None else ZERO3
+        qd = meas.theta_dot if (self.velocity is None and not self.joint_state) else ZERO3
         terms = self.dyn.terms(meas.theta, qd, x, J)
         xdot = mat3.matvec(terms.Jinv, qd)
         brake = self.brake_map.init() if self.brake_map is not None else None
@@ -124,7 +132,7 @@ class ControlStep:
     def step(
         self, state: StepState, meas: Measurement, F_d: mat3.Vec3 | None = None
     ) -> tuple[StepState, Command, Telemetry]:
-        vel, qd = self._rates(state.vel, meas)
+        vel, qd = self._rates(state.vel, meas, state.obs)
         dt = meas.t - state.t
         xp, vp = state.x, state.xdot
         try:
@@ -133,6 +141,9 @@ class ControlStep:
             x, J = self.kin.fk_flat(meas.theta, HOME)
         terms = self.dyn.terms(meas.theta, qd, x, J)
         obs, tau_hat = self.observer.step(state.obs, terms, state.tau_applied, self.dt)
+        if self.joint_state:  # the estimator has just updated θ̇: the rest of the cycle uses it
+            qd = self.observer.rate(obs)
+            terms = self.dyn.terms(meas.theta, qd, x, J)
         F_hat = mat3.matTvec(J, tau_hat)
         xdot = mat3.matvec(terms.Jinv, qd)
         F_d = ZERO3 if F_d is None else F_d

@@ -37,6 +37,7 @@ class JointTerms(NamedTuple):
     Cqd: mat3.Vec3  # C(θ, θ̇) θ̇, including c_d θ̇
     CcorT_qd: mat3.Vec3  # C_corᵀ θ̇ (momentum observer)
     G: mat3.Vec3
+    theta: mat3.Vec3 | None = None  # the (measured) joint angles the terms were evaluated at
 
 
 def model_tuple(p: DeviceParams) -> tuple:
@@ -108,7 +109,7 @@ class Dynamics:
         st, Jinv, M, Cqd, CcorT, Gv, _ = joint_terms(theta, theta_dot, x, J, self.P, self.kin.G)
         if st != OK:
             raise WorkspaceError(f"d/dt(J⁻¹) stencil around x = {x} m leaves the workspace")
-        return JointTerms(theta_dot, J, Jinv, M, Cqd, CcorT, Gv)
+        return JointTerms(theta_dot, J, Jinv, M, Cqd, CcorT, Gv, tuple(theta))
 
     def gravity_arm(self, theta: mat3.Vec3) -> mat3.Vec3:
         return gravity_arm(theta, self.P, self.kin.G)

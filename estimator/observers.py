@@ -173,6 +173,10 @@ class StillJointGuard:
         z = (0.0,) * self.HISTORY
         return GuardState(self.inner.init(terms), (z, z, z), (0, 0, 0))
 
+    def rate(self, state: GuardState) -> mat3.Vec3:
+        """The inner joint-state estimator's rate estimate (see ControlStep)."""
+        return self.inner.rate(state.inner)
+
     def step(self, state: GuardState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[GuardState, mat3.Vec3]:
         qd = terms.theta_dot
