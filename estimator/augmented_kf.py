@@ -79,7 +79,7 @@ def _kernel(z, P, y, Mi, Cqd, G, tau_a, cd, dt, Q, R):
     # update with H = [I 0 0]
     S = Pp[0:3, 0:3] + R
     Si = np.linalg.inv(S)
-    K = Pp[:, 0:3] @ Si
+    K = np.ascontiguousarray(Pp[:, 0:3]) @ Si
     r = y - zp[0:3]
     zn = zp + K @ r
     IKH = np.eye(n)
