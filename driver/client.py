@@ -1,0 +1,322 @@
+"""Device client: the host's view of one device (encoder node + brake node) on a python-can bus.
+
+* :meth:`DeviceClient.wait_for_nodes` waits for the nodes' heartbeats and checks their firmware;
+  after the timeout it raises :class:`NodeMissingError` naming the node (and its CAN ID) that was
+  not heard. A firmware whose major version differs from the expected one, or that is older,
+  raises :class:`FirmwareError`.
+* The latest encoder sample is in :attr:`theta` (rad: the wire counts through the host decode of
+  ``estimator.sensing.decode_angles``, half-count corrected, the same as the offline runner's),
+  :attr:`counter`, :attr:`status`, :attr:`k` (sample number since the first one seen, advanced by
+  the counter, so a lost frame advances it by two), :attr:`step` (the counter advance of the last
+  fresh sample: 1 normally, > 1 after lost frames, 0 for the first sample and after a resync) and
+  :attr:`arrival_ns` (``perf_counter_ns`` when it was received). Frames with an old or repeated
+  counter are discarded and counted (``stale_frames``). An encoder node reboot (its frames flagged
+  ENC_STATUS_REBOOT again, the counter restarting) is a resync, as is a BOOT heartbeat from a node
+  that had been up (``reboots`` counts both nodes).
+* :meth:`send_brake` sends BRAKE_CMD with the protocol's counter and CRC (the codec); a current
+  that cannot be encoded (NaN, negative, above 2 A) is replaced by zero and counted, never sent.
+  The hot path reuses one ``can.Message``.
+* BRAKE_STATUS (:attr:`brake_status`) and TRUTH frames (simulator only: :attr:`truth`, and the
+  :attr:`on_truth` callback with (force, counter)) are tracked.
+* A context manager; :meth:`close` ALWAYS sends zero-current commands first (``zero_repeats``
+  of them), then shuts the bus down if the client owns it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import can
+
+from driver.protocol import (
+    ENC_STATUS_REBOOT,
+    NODE_BOOT,
+    BrakeCommand,
+    BrakeStatus,
+    FrameError,
+    NodeIds,
+    counter_is_fresh,
+    decode_brake_status,
+    decode_encoder,
+    decode_heartbeat,
+    decode_truth,
+    encode_brake_cmd,
+)
+from estimator.sensing import decode_angles
+
+log = logging.getLogger("driver.client")
+
+Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+NODES = ("encoder", "brake")
+_STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
+
+
+class NodeMissingError(TimeoutError):
+    """A node's heartbeat was not received in time; the message names the node and its ID."""
+
+
+class FirmwareError(RuntimeError):
+    """A node runs a firmware version the host does not support."""
+
+
+@dataclass
+class NodeInfo:
+    name: str
+    can_id: int
+    seen: bool = False
+    state: int | None = None
+    fw: tuple[int, int, int] | None = None
+    rejected: int = 0
+    heartbeats: int = 0
+    reboots: int = 0
+    last_seen: float = 0.0  # time.monotonic()
+
+    def describe(self) -> str:
+        if not self.seen:
+            return f"{self.name} node (heartbeat 0x{self.can_id:03X}): not heard"
+        fw = ".".join(map(str, self.fw or ()))
+        return (f"{self.name} node (0x{self.can_id:03X}): {_STATE.get(self.state, self.state)}, "
+                f"firmware {fw}, rejected {self.rejected}")
+
+
+class DeviceClient:
+    """Host side of one device on ``bus`` (any ``can.BusABC``)."""
+
+    def __init__(self, bus: can.BusABC, ids: NodeIds | None = None, *, encoder_bits: int = 14,
+                 firmware: Iterable[int] = (0, 1, 0), zero_repeats: int = 3, owns_bus: bool = False,
+                 period: float = 1e-3) -> None:
+        if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 1 <= encoder_bits <= 16:
+            raise ValueError(f"encoder resolution must be 1..16 bits/rev (the wire's), got {encoder_bits!r}")
+        self.encoder_bits = encoder_bits
+        self.bus = bus
+        self.ids = ids = ids or NodeIds()
+        self.firmware = tuple(int(v) for v in firmware)
+        if len(self.firmware) != 3:
+            raise ValueError(f"firmware version must be (major, minor, patch), got {firmware!r}")
+        self.zero_repeats = max(1, int(zero_repeats))
+        self.owns_bus = owns_bus
+        self.nodes = {"encoder": NodeInfo("encoder", ids.heartbeat_encoder),
+                      "brake": NodeInfo("brake", ids.heartbeat_brake)}
+        # latest encoder sample
+        self.theta: Vec3 = ZERO3
+        self.counter: int | None = None
+        self.status = 0
+        self.k = -1
+        self.step = 0
+        self.arrival_ns = 0
+        self._booting = False
+        self._resync = False
+        self._period_ns = int(round(period * 1e9))
+        # other frames
+        self.brake_status: BrakeStatus | None = None
+        self.truth: tuple[Vec3, int] | None = None
+        self.on_truth: Callable[[Vec3, int], None] | None = None
+        # counters
+        self.frames_rx = self.encoder_frames = self.stale_frames = self.bad_frames = 0
+        self.truth_frames = self.reboots = self.resyncs = 0
+        self.commands_sent = self.bad_commands = self.send_errors = 0
+        # hot path: one reusable message, the IDs as locals
+        self._cmd = can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False, data=bytearray(8))
+        self._cmd_counter = 0
+        self._enc_id, self._truth_id, self._status_id = ids.encoder, ids.truth, ids.brake_status
+        self._hb = {ids.heartbeat_encoder: self.nodes["encoder"], ids.heartbeat_brake: self.nodes["brake"]}
+        self._send_error_logged = False
+        self.closed = False
+
+    # ------------------------------------------------------------------ receiving
+    def handle(self, msg: can.Message) -> bool:
+        """Process one received frame; True if it was a fresh encoder sample."""
+        self.frames_rx += 1
+        aid = msg.arbitration_id
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return False
+        if aid == self._enc_id:
+            return self._encoder(msg.data)
+        try:
+            if aid == self._truth_id:
+                force, counter = decode_truth(msg.data)
+                self.truth = (force, counter)
+                self.truth_frames += 1
+                if self.on_truth is not None:
+                    self.on_truth(force, counter)
+            elif aid == self._status_id:
+                self.brake_status = decode_brake_status(msg.data)
+            elif aid in self._hb:
+                self._heartbeat(self._hb[aid], msg.data)
+        except FrameError:
+            self.bad_frames += 1
+        return False
+
+    def _encoder(self, data: bytearray) -> bool:
+        try:
+            counts, counter, status = decode_encoder(data)
+        except FrameError:
+            self.bad_frames += 1
+            return False
+        self.encoder_frames += 1
+        booting = bool(status & ENC_STATUS_REBOOT)
+        last = self.counter
+        now = time.perf_counter_ns()
+        if last is None or self._resync or (booting and not self._booting):
+            # first sample, after a long gap (the 8-bit counter may have lapped) or a node restart:
+            # the counter cannot tell how far the device went on, the clock can
+            if last is None:
+                self.k = -1
+                advance = 1
+            else:
+                self.resyncs += 1
+                restarted = booting and not self._booting
+                if restarted:
+                    log.warning("encoder node restarted (counter %d -> %d): resynchronising", last, counter)
+                if not restarted and counter_is_fresh(last, counter):
+                    advance = (counter - last) & 0xFF  # a gap the counter still spans
+                else:
+                    advance = max(1, round((now - self.arrival_ns) / self._period_ns))
+            self._resync = False
+            step = 0
+        elif counter_is_fresh(last, counter):
+            step = advance = (counter - last) & 0xFF
+        else:
+            self.stale_frames += 1
+            return False
+        self._booting = booting
+        self.arrival_ns = now
+        self.theta = decode_angles(counts, self.encoder_bits)
+        self.counter = counter
+        self.status = status
+        self.step = step
+        self.k += advance
+        return True
+
+    def resync(self) -> None:
+        """Accept the next encoder sample whatever its counter (call after a long gap)."""
+        self._resync = True
+
+    def _heartbeat(self, node: NodeInfo, data: bytearray) -> None:
+        hb = decode_heartbeat(data)
+        if node.seen and hb.state == NODE_BOOT and node.state != NODE_BOOT:
+            node.reboots += 1
+            self.reboots += 1
+            log.warning("%s node rebooted (heartbeat BOOT after %s)", node.name,
+                        _STATE.get(node.state, node.state))
+        node.seen = True
+        node.state, node.fw, node.rejected = hb.state, hb.fw, hb.rejected
+        node.heartbeats += 1
+        node.last_seen = time.monotonic()
+        self._check_firmware(node)
+
+    def _check_firmware(self, node: NodeInfo) -> None:
+        want, fw = self.firmware, node.fw
+        assert fw is not None
+        if fw[0] != want[0] or fw[1:] < want[1:]:
+            raise FirmwareError(
+                f"{node.name} node (0x{node.can_id:03X}) runs firmware {'.'.join(map(str, fw))}; "
+                f"this host needs {want[0]}.x ≥ {'.'.join(map(str, want))}")
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        """Receive and process at most one frame; True if it was a fresh encoder sample."""
+        msg = self.bus.recv(timeout=timeout)
+        return False if msg is None else self.handle(msg)
+
+    def wait_encoder(self, timeout: float) -> bool:
+        """Process frames until a fresh encoder sample arrives (True) or ``timeout`` s pass (False)."""
+        recv, handle, pc = self.bus.recv, self.handle, time.perf_counter
+        end = pc() + timeout
+        left = timeout
+        while True:
+            msg = recv(left if left > 0.0 else 0.0)
+            if msg is None:
+                return False
+            if handle(msg):
+                return True
+            left = end - pc()
+            if left <= 0.0:
+                return False
+
+    def wait_for_nodes(self, timeout: float = 2.0, nodes: Iterable[str] = NODES) -> dict[str, NodeInfo]:
+        """Block until every named node's heartbeat was heard (firmware checked on each)."""
+        want = tuple(nodes)
+        for n in want:
+            if n not in self.nodes:
+                raise ValueError(f"unknown node {n!r}: expected one of {', '.join(NODES)}")
+        end = time.monotonic() + timeout
+        while not all(self.nodes[n].seen for n in want):
+            left = end - time.monotonic()
+            if left <= 0:
+                self.raise_missing(want, timeout)
+            self.poll(min(left, 0.05))
+        return {n: self.nodes[n] for n in want}
+
+    def missing(self, nodes: Iterable[str] = NODES) -> list[str]:
+        return [n for n in nodes if not self.nodes[n].seen]
+
+    def raise_missing(self, nodes: Iterable[str], timeout: float) -> None:
+        gone = self.missing(nodes)
+        if not gone:
+            return
+        first = self.nodes[gone[0]]
+        where = getattr(self.bus, "channel_info", "") or str(self.bus)
+        others = "; ".join(self.nodes[n].describe() for n in NODES if n != gone[0])
+        raise NodeMissingError(
+            f"no heartbeat from the {first.name} node (CAN ID 0x{first.can_id:03X}) within {timeout:g} s "
+            f"on {where} (node base 0x{self.ids.base:03X}); {others}. Is the device powered, on this "
+            "bus and at this node base?")
+
+    # ------------------------------------------------------------------ sending
+    def send_brake(self, currents: Vec3) -> bool:
+        """Send one BRAKE_CMD (next counter, CRC); False if the bus refused it."""
+        c = self._cmd_counter
+        try:
+            payload = encode_brake_cmd(BrakeCommand(currents, c))
+        except FrameError as err:
+            self.bad_commands += 1
+            log.error("brake command %r cannot be encoded (%s): sending zero current", currents, err)
+            payload = encode_brake_cmd(BrakeCommand(ZERO3, c))
+        msg = self._cmd
+        msg.data[:] = payload
+        self._cmd_counter = (c + 1) & 0xFF
+        try:
+            self.bus.send(msg)
+        except can.CanError as err:
+            self.send_errors += 1
+            if not self._send_error_logged:
+                log.error("BRAKE_CMD send failed (%s); further failures are counted silently", err)
+                self._send_error_logged = True
+            return False
+        self.commands_sent += 1
+        return True
+
+    def zero_brakes(self, repeat: int = 1) -> bool:
+        ok = True
+        for _ in range(max(1, repeat)):
+            ok &= self.send_brake(ZERO3)
+        return ok
+
+    # ------------------------------------------------------------------ life cycle
+    def close(self) -> None:
+        """Brakes to zero current (always), then shut the bus down if this client owns it."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.zero_brakes(self.zero_repeats)
+        finally:
+            if self.owns_bus:
+                self.bus.shutdown()
+
+    def __enter__(self) -> DeviceClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def counters(self) -> dict:
+        return {"frames_rx": self.frames_rx, "encoder_frames": self.encoder_frames,
+                "stale_frames": self.stale_frames, "bad_frames": self.bad_frames,
+                "truth_frames": self.truth_frames, "reboots": self.reboots, "resyncs": self.resyncs,
+                "commands_sent": self.commands_sent, "bad_commands": self.bad_commands,
+                "send_errors": self.send_errors}

@@ -1,0 +1,362 @@
+"""The daemon's TOML configuration, and the loaders that turn it into the ControlStep's parts.
+
+Every section and key is optional; ``driver/example_daemon.toml`` documents them all with their
+defaults. Any unknown key or bad value raises :class:`ConfigError` with one line naming the key
+and the expected value (the CLI prints it and exits 2)::
+
+    config key 'observer.kind': expected one of 'ndo', 'ndo_best', 'momentum', got 'kalman'
+
+Scenes (``[scene] type = ...``), the desired-force sources of ``estimator/scenes.py``:
+
+* ``none`` — free motion: observer only, no controller, brakes released (S1/S2 offline);
+* ``profile`` — a scenario's desired-force profile of time (``scenario = 3`` of the paper, or
+  ``scenario_file`` + ``scenario``); a scenario without a desired force runs as ``none``, exactly
+  like the offline runner. The scenario also gives the default observer gain and gravity flag;
+* ``wall`` (``point``, ``normal``), ``sphere`` (``center``, ``radius``, ``inside``) — surface mode,
+  optional ``normal_weight``, ``margin`` [m], ``damping`` [N·s/m];
+* ``viscous`` (``b`` [N·s/m]).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from estimator.force_approx import NORMAL_WEIGHT
+from estimator.observers import make_observer as _make_observer
+from estimator.params import PAPER, DeviceParams
+from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
+from estimator.scenes import ProfileScene, Sphere, Viscous, Wall
+
+
+class ConfigError(ValueError):
+    """A daemon configuration key or value is invalid; the message names the key."""
+
+
+OBSERVERS = ("ndo", "ndo_best", "momentum")
+FILTERS = ("kalman", "difference")
+SCENES = ("none", "profile", "wall", "sphere", "viscous")
+_SCENE_KEYS = {
+    "none": set(),
+    "profile": {"scenario", "scenario_file"},
+    "wall": {"point", "normal", "normal_weight", "margin", "damping"},
+    "sphere": {"center", "radius", "inside", "normal_weight", "margin", "damping"},
+    "viscous": {"b"},
+}
+_SECTIONS = {
+    "device": {"node_base", "encoder_bits", "firmware", "heartbeat_timeout", "gravity"},
+    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu"},
+    "velocity": {"filter", "q"},
+    "observer": {"kind", "gain"},
+    "scene": {"type"} | set().union(*_SCENE_KEYS.values()),
+    "telemetry": {"path", "capacity", "every"},
+}
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    # [device]
+    node_base: int = 0x100
+    encoder_bits: int = 14
+    firmware: tuple[int, int, int] = (0, 1, 0)  # minimum; the major version must match
+    heartbeat_timeout: float = 2.0  # [s]
+    gravity: bool | None = None  # None: the scenario's (profile scene), else the paper's (off)
+    # [loop]
+    dt: float = 1e-3  # [s], the device's sample period
+    stale_limit: float = 0.010  # [s] without a fresh encoder sample -> brakes zero
+    frame_timeout: float = 0.002  # [s] after the last frame before the timer fallback fires
+    budget: float | None = None  # [s] compute time that counts as an overrun (None: dt)
+    status_every: float = 2.0  # [s], 0: no status lines
+    rt_priority: int = 0  # SCHED_FIFO priority, 0: off
+    cpu: int | None = None  # CPU to pin the loop to
+    # [velocity]
+    velocity_filter: str = "kalman"
+    velocity_q: float | None = None  # process noise; None: the filter's default for encoder_bits
+    # [observer]
+    observer: str = "momentum"
+    observer_gain: float | None = None  # None: the scenario's gain (or the paper defaults)
+    # [scene]
+    scene: dict = field(default_factory=lambda: {"type": "none"})
+    # [telemetry]
+    telemetry_path: str | None = None
+    telemetry_capacity: int = 16384
+    telemetry_every: float = 0.1
+    source: str = "<defaults>"
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def scenario(self) -> Scenario | None:
+        """The scenario of a ``profile`` scene (None for the other scenes)."""
+        return _scenario(self.scene) if self.scene["type"] == "profile" else None
+
+    @property
+    def controlled(self) -> bool:
+        """Does the loop run the force-approximation controller (a scene with a desired force)?"""
+        t = self.scene["type"]
+        if t == "none":
+            return False
+        if t == "profile":
+            return not self.scenario.desired.is_zero  # type: ignore[union-attr]
+        return True
+
+    def params(self) -> DeviceParams:
+        scn = self.scenario
+        gravity = self.gravity if self.gravity is not None else (scn.gravity if scn is not None else False)
+        bits = self.encoder_bits
+        base = PAPER if PAPER.encoder_bits == bits else replace(PAPER, encoder_bits=bits)
+        return base if gravity else base.without_gravity()
+
+    def gain(self) -> float:
+        if self.observer_gain is not None:
+            return self.observer_gain
+        scn = self.scenario
+        g = scn.observer if scn is not None else ObserverGains()
+        return {"ndo": g.ndo_gain, "ndo_best": g.ndo_best_gain, "momentum": g.momentum_gain}[self.observer]
+
+
+# ---------------------------------------------------------------------- value checks
+def _fail(key: str, expected: str, got: Any) -> ConfigError:
+    return ConfigError(f"config key '{key}': expected {expected}, got {got!r}")
+
+
+def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise _fail(key, "a finite number", v)
+    if positive and not v > 0:
+        raise _fail(key, "a number > 0", v)
+    if nonneg and v < 0:
+        raise _fail(key, "a number ≥ 0", v)
+    return float(v)
+
+
+def _integer(v: Any, key: str, lo: int, hi: int, what: str = "") -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise _fail(key, f"an integer {lo}..{hi}{what}", v)
+    return v
+
+
+def _choice(v: Any, key: str, options: tuple[str, ...]) -> str:
+    if v not in options:
+        raise _fail(key, "one of " + ", ".join(repr(o) for o in options), v)
+    return v
+
+
+def _vec3(v: Any, key: str) -> tuple[float, float, float]:
+    if not isinstance(v, list) or len(v) != 3:
+        raise _fail(key, "a list of 3 numbers [m]", v)
+    return tuple(_number(e, f"{key}[{i}]") for i, e in enumerate(v))  # type: ignore[return-value]
+
+
+def _bool(v: Any, key: str) -> bool:
+    if not isinstance(v, bool):
+        raise _fail(key, "true or false", v)
+    return v
+
+
+def _section(doc: dict, name: str) -> dict:
+    sec = doc.get(name, {})
+    if not isinstance(sec, dict):
+        raise _fail(name, f"a table [{name}]", sec)
+    bad = sorted(set(sec) - _SECTIONS[name])
+    if bad:
+        raise ConfigError(f"config key '{name}.{bad[0]}' is unknown: expected one of "
+                          + ", ".join(sorted(_SECTIONS[name])))
+    return sec
+
+
+def _scenario(scene: dict) -> Scenario:
+    sid = scene.get("scenario")
+    try:
+        if "scenario_file" in scene:
+            table = {str(s.id): s for s in load_scenario_file(scene["scenario_file"])}
+            if str(sid) not in table:
+                raise _fail("scene.scenario", f"one of the ids in {scene['scenario_file']} "
+                            f"({', '.join(table)})", sid)
+            return table[str(sid)]
+    except ScenarioError as err:
+        raise ConfigError(f"config key 'scene.scenario_file': {err}") from None
+    table = paper_scenarios()
+    if sid not in table:
+        raise _fail("scene.scenario", "a paper scenario id " + ", ".join(map(str, table)), sid)
+    return table[sid]
+
+
+def _scene(sec: dict) -> dict:
+    kind = _choice(sec.get("type", "none"), "scene.type", SCENES)
+    bad = sorted(set(sec) - {"type"} - _SCENE_KEYS[kind])
+    if bad:
+        raise ConfigError(f"config key 'scene.{bad[0]}' does not apply to scene type {kind!r}: expected "
+                          + (", ".join(sorted(_SCENE_KEYS[kind])) or "no other keys"))
+    out: dict[str, Any] = {"type": kind}
+    if kind == "profile":
+        if "scenario" not in sec:
+            raise ConfigError("config key 'scene.scenario' is missing: a profile scene needs a scenario id")
+        out["scenario"] = sec["scenario"]
+        if "scenario_file" in sec:
+            if not isinstance(sec["scenario_file"], str):
+                raise _fail("scene.scenario_file", "a path (string)", sec["scenario_file"])
+            out["scenario_file"] = sec["scenario_file"]
+        _scenario(out)  # fail now, not at start-up
+    elif kind in ("wall", "sphere"):
+        need = ("point", "normal") if kind == "wall" else ("center", "radius")
+        for k in need:
+            if k not in sec:
+                raise ConfigError(f"config key 'scene.{k}' is missing: a {kind} scene needs "
+                                  + " and ".join(need))
+        for k in ("point", "normal", "center"):
+            if k in sec:
+                out[k] = _vec3(sec[k], f"scene.{k}")
+        if "radius" in sec:
+            out["radius"] = _number(sec["radius"], "scene.radius", positive=True)
+        if "inside" in sec:
+            out["inside"] = _bool(sec["inside"], "scene.inside")
+        out["normal_weight"] = _number(sec.get("normal_weight", NORMAL_WEIGHT), "scene.normal_weight",
+                                       positive=True)
+        out["margin"] = _number(sec.get("margin", 0.0), "scene.margin")
+        out["damping"] = _number(sec.get("damping", 0.0), "scene.damping", nonneg=True)
+        if kind == "wall" and math.hypot(*out["normal"]) == 0:
+            raise _fail("scene.normal", "a non-zero vector", sec["normal"])
+    elif kind == "viscous":
+        if "b" not in sec:
+            raise ConfigError("config key 'scene.b' is missing: a viscous scene needs b [N·s/m]")
+        out["b"] = _number(sec["b"], "scene.b", nonneg=True)
+    return out
+
+
+# ---------------------------------------------------------------------- parsing
+def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
+    """Validate a parsed TOML document; raises :class:`ConfigError` naming the first bad key."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{source}: expected a TOML document (tables), got {type(doc).__name__}")
+    bad = sorted(set(doc) - set(_SECTIONS))
+    if bad:
+        raise ConfigError(f"config key '{bad[0]}' is unknown: expected one of the sections "
+                          + ", ".join(f"[{s}]" for s in _SECTIONS))
+    kw: dict[str, Any] = {"source": source}
+    d = _section(doc, "device")
+    if "node_base" in d:
+        v = d["node_base"]
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0x7F0 or v % 0x10:
+            raise _fail("device.node_base", "a multiple of 0x10 in 0x000..0x7F0", v)
+        kw["node_base"] = v
+    if "encoder_bits" in d:
+        kw["encoder_bits"] = _integer(d["encoder_bits"], "device.encoder_bits", 1, 16, " (bits/rev)")
+    if "firmware" in d:
+        fw = d["firmware"]
+        if (not isinstance(fw, list) or len(fw) != 3
+                or not all(isinstance(e, int) and not isinstance(e, bool) and 0 <= e <= 255 for e in fw)):
+            raise _fail("device.firmware", "[major, minor, patch], integers 0..255", fw)
+        kw["firmware"] = tuple(fw)
+    if "heartbeat_timeout" in d:
+        kw["heartbeat_timeout"] = _number(d["heartbeat_timeout"], "device.heartbeat_timeout", positive=True)
+    if "gravity" in d:
+        kw["gravity"] = _bool(d["gravity"], "device.gravity")
+
+    lp = _section(doc, "loop")
+    for k in ("dt", "stale_limit", "frame_timeout", "budget"):
+        if k in lp:
+            kw[k] = _number(lp[k], f"loop.{k}", positive=True)
+    if "status_every" in lp:
+        kw["status_every"] = _number(lp["status_every"], "loop.status_every", nonneg=True)
+    if "rt_priority" in lp:
+        kw["rt_priority"] = _integer(lp["rt_priority"], "loop.rt_priority", 0, 99, " (0: off)")
+    if "cpu" in lp:
+        kw["cpu"] = _integer(lp["cpu"], "loop.cpu", 0, 4095, " (a CPU number)")
+    dt = kw.get("dt", DaemonConfig.dt)
+    if kw.get("stale_limit", DaemonConfig.stale_limit) < dt:
+        raise _fail("loop.stale_limit", f"at least one period (loop.dt = {dt} s)", kw.get("stale_limit"))
+    if kw.get("frame_timeout", DaemonConfig.frame_timeout) < dt:
+        raise _fail("loop.frame_timeout", f"at least one period (loop.dt = {dt} s)", kw.get("frame_timeout"))
+
+    v = _section(doc, "velocity")
+    if "filter" in v:
+        kw["velocity_filter"] = _choice(v["filter"], "velocity.filter", FILTERS)
+    if "q" in v:
+        kw["velocity_q"] = _number(v["q"], "velocity.q", positive=True)
+
+    o = _section(doc, "observer")
+    if "kind" in o:
+        kw["observer"] = _choice(o["kind"], "observer.kind", OBSERVERS)
+    if "gain" in o:
+        kw["observer_gain"] = _number(o["gain"], "observer.gain", positive=True)
+
+    kw["scene"] = _scene(_section(doc, "scene"))
+
+    t = _section(doc, "telemetry")
+    if "path" in t:
+        p = t["path"]
+        if not isinstance(p, str) or Path(p).suffix.lower() not in (".npz", ".csv"):
+            raise _fail("telemetry.path", "a file name ending in .npz or .csv", p)
+        kw["telemetry_path"] = p
+    if "capacity" in t:
+        kw["telemetry_capacity"] = _integer(t["capacity"], "telemetry.capacity", 64, 1 << 24, " (rows)")
+    if "every" in t:
+        kw["telemetry_every"] = _number(t["every"], "telemetry.every", positive=True)
+    return DaemonConfig(**kw)
+
+
+def parse_toml(text: str, source: str = "<string>") -> DaemonConfig:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    return parse_config(doc, source)
+
+
+def load_config(path: str | Path) -> DaemonConfig:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"cannot read config file {p}: {err.strerror}") from None
+    return parse_toml(text, str(p))
+
+
+# ---------------------------------------------------------------------- loaders
+def make_scene(cfg: DaemonConfig):
+    """The scene callable for ControlStep, or None (free motion)."""
+    s = cfg.scene
+    if not cfg.controlled:
+        return None
+    if s["type"] == "profile":
+        return ProfileScene(cfg.scenario.desired)  # type: ignore[union-attr]
+    common = {k: s[k] for k in ("normal_weight", "margin", "damping")} if s["type"] != "viscous" else {}
+    try:
+        if s["type"] == "wall":
+            return Wall(s["point"], s["normal"], **common)
+        if s["type"] == "sphere":
+            return Sphere(s["center"], s["radius"], inside=s.get("inside", False), **common)
+        return Viscous(s["b"])
+    except ValueError as err:
+        raise ConfigError(f"config section [scene]: {err}") from None
+
+
+def make_observer(cfg: DaemonConfig, params: DeviceParams):
+    kind = "ndo" if cfg.observer == "ndo_best" else cfg.observer
+    return _make_observer(kind, cfg.gain(), params.c_d)
+
+
+class FiniteDifference:
+    """Backward difference θ̇ = (θ_k − θ_{k−1}) / dt: a crude fallback filter (and test stand-in)."""
+
+    def init(self, theta: tuple[float, float, float]) -> tuple[float, float, float]:
+        return tuple(theta)  # type: ignore[return-value]
+
+    def step(self, state, theta, dt: float):
+        return theta, ((theta[0] - state[0]) / dt, (theta[1] - state[1]) / dt, (theta[2] - state[2]) / dt)
+
+
+def make_velocity(cfg: DaemonConfig):
+    """The velocity filter: estimator.kalman.KalmanVelocity (the default) or a finite difference."""
+    if cfg.velocity_filter == "difference":
+        return FiniteDifference()
+    try:
+        from estimator.kalman import KalmanVelocity
+    except ImportError as err:
+        raise ConfigError(f"config key 'velocity.filter': 'kalman' needs estimator.kalman ({err}); "
+                          "expected 'difference' until it is installed") from None
+    kw = {} if cfg.velocity_q is None else {"q": cfg.velocity_q}
+    return KalmanVelocity(cfg.dt, cfg.encoder_bits, **kw)

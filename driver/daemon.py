@@ -1,0 +1,342 @@
+"""The real-time control daemon: one ControlStep per encoder frame; the device is the clock master.
+
+``Daemon(bus, config).run(n_cycles=None, duration=None)`` is the whole loop, usable in-process (the
+HIL kit, tests) and by ``haptics daemon``. Per cycle::
+
+    ENCODER frame k arrives ──▶ decode (client) ──▶ ControlStep (Kalman velocity → FK → observer
+    → scene + force approximation → brake map) ──▶ BRAKE_CMD sent ──▶ timing + one telemetry row
+
+Device time is t = k·dt with k the client's sample number, counted from the first sample this
+daemon received (the wire has an 8-bit counter, no absolute time) and advanced by the counter, so
+lost frames keep the time right. Start-up: the encoder node's heartbeat (firmware checked), then the
+loop runs from the first ENCODER frame on; the brake node must have been heard within
+``heartbeat_timeout`` too, else :class:`~driver.client.NodeMissingError` names it (a lockstep
+emulator's brake node only speaks once the device runs, hence after, not before, the first frame).
+
+**Timer fallback / safety.** The loop waits at most ``frame_timeout`` after the last frame, then
+ticks once per period on its own. No fresh encoder sample for longer than ``stale_limit`` → the
+brakes are commanded to zero (every tick, so the nodes do not trip their watchdog), the status
+says why; when frames return the loop resynchronises (any counter accepted, the ControlStep state
+re-initialised at that sample) and controls again. A ControlStep that raises sends zero current
+for that sample and re-initialises at the next. :meth:`Daemon.stop` (signal handlers call it)
+ends the loop within one frame timeout; shutdown ALWAYS sends zero-current commands, then flushes
+telemetry and recorders.
+
+**Hygiene** (driver/rt.py): helper threads (telemetry writer, CAN recorder) start first, then GC
+frozen + disabled (gen-0 collections only in the cycle's slack), timer slack 1 ns, optional
+SCHED_FIFO / CPU pinning of the loop thread with a warning fallback. Per cycle the loop writes
+telemetry with one ``pack_into`` and sends a reused ``can.Message``; the ControlStep's own
+tuples are the remaining allocations.
+
+Status: one line every ``status_every`` s (from the writer thread, never the loop) and the full
+timing table at exit (:func:`driver.timing.format_table`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Protocol
+
+import can
+import numpy as np
+
+from driver import rt
+from driver.client import DeviceClient, NodeMissingError
+from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
+from driver.protocol import ENC_STATUS_REBOOT, NodeIds
+from driver.telemetry import FLAG_BOOT, FLAG_ERROR, FLAG_RESYNC, TelemetryRing, TelemetryWriter, offsets
+from driver.timing import LoopTiming, format_table, status_line
+from estimator.control_step import ControlStep, Measurement
+from estimator.force_approx import ForceApproximation
+from estimator.hysteresis import LinearBrakeMap
+from estimator.params import HOME
+
+log = logging.getLogger("driver.daemon")
+_NAN3 = (float("nan"),) * 3
+
+
+class Recorder(Protocol):
+    """Something that runs beside the loop (e.g. a CAN logger): started before, stopped after."""
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+def _stdout(line: str) -> None:
+    print(line, flush=True)
+
+
+def build_step(cfg: DaemonConfig, velocity=None) -> ControlStep:
+    """The ControlStep the config describes (what the offline runner builds for the same scenario)."""
+    params = cfg.params()
+    obs = make_observer(cfg, params)
+    vel = make_velocity(cfg) if velocity is None else velocity
+    if not cfg.controlled:
+        return ControlStep(params, obs, dt=cfg.dt, velocity=vel)
+    return ControlStep(params, obs, dt=cfg.dt, velocity=vel, controller=ForceApproximation(params, dt=cfg.dt),
+                       scene=make_scene(cfg), brake_map=LinearBrakeMap(params))
+
+
+class Daemon:
+    """The control loop on ``bus`` with ``config`` (a DaemonConfig, a parsed TOML dict or a path)."""
+
+    def __init__(self, bus: can.BusABC, config: DaemonConfig | dict | str | os.PathLike, *,
+                 velocity=None, telemetry: str | os.PathLike | None = None,
+                 recorders: Iterable[Recorder] = (), status: Callable[[str], None] | None = _stdout,
+                 owns_bus: bool = False, warm_up: bool = True) -> None:
+        if isinstance(config, DaemonConfig):
+            cfg = config
+        elif isinstance(config, dict):
+            cfg = parse_config(config)
+        else:
+            cfg = load_config(config)
+        self.cfg = cfg
+        self.bus = bus
+        self.client = DeviceClient(bus, NodeIds(cfg.node_base), encoder_bits=cfg.encoder_bits,
+                                   firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt)
+        self.step = build_step(cfg, velocity)
+        scn = cfg.scenario
+        self.x_guess = scn.start if scn is not None else HOME
+        self.timing = LoopTiming(cfg.dt, cfg.budget)
+        self.ring = TelemetryRing(cfg.telemetry_capacity)
+        path = telemetry if telemetry is not None else cfg.telemetry_path
+        self.telemetry_path = None if path is None else Path(path)
+        self.writer = TelemetryWriter(self.ring, self.telemetry_path, every=cfg.telemetry_every,
+                                      callback=self._status_tick, callback_every=cfg.status_every)
+        self.recorders = list(recorders)
+        self.say = status or (lambda line: None)
+        self._stop = threading.Event()
+        self.mode = "idle"  # idle | waiting | running | stale | stopped
+        self.stale_reason = ""
+        self.stale_events = 0
+        self.step_errors = 0
+        self.cycles = 0
+        self.rt_state: rt.RtState | None = None
+        self._col_truth = offsets()["F_true"]
+        self._row_counter = -1  # encoder counter of the newest telemetry row
+        self._row = -1
+        self._t0 = 0.0
+        self._snap = self.timing.snapshot()
+        self._snap_t = 0.0
+        self.client.on_truth = self._on_truth
+        self.summary: dict = {}
+        if warm_up:
+            self.warm_up()
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask the loop to end (thread- and signal-safe); run() then shuts down cleanly."""
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        """The rows kept in memory (no telemetry path), one array per quantity."""
+        return self.writer.arrays()
+
+    def warm_up(self, n: int = 200) -> None:
+        """Run the ControlStep on a synthetic motion around the start pose (no bus, nothing sent),
+        so first-call costs (numba dispatch, caches) are paid before the first real frame.
+        The step is pure, so this leaves no trace."""
+        step, dt = self.step, self.cfg.dt
+        x0 = self.x_guess
+        th0 = step.kin.theta(*x0)
+        state = step.initial_state(Measurement(0.0, th0), x0)
+        for i in range(1, n):
+            a = 0.02 * math.sin(2 * math.pi * 5.0 * i * dt)  # ±20 mrad, then still at the end
+            th = (th0[0] + a, th0[1] - a, th0[2] + 0.5 * a) if i < n // 2 else th0
+            try:
+                state, _, _ = step.step(state, Measurement(i * dt, th))
+            except Exception:  # a scene far from the start pose may fail here; the loop handles it
+                state = step.initial_state(Measurement(i * dt, th), x0)
+
+    # ------------------------------------------------------------------ run
+    def run(self, n_cycles: int | None = None, duration: float | None = None) -> dict:
+        """Run until ``n_cycles`` control cycles, ``duration`` s of wall time or :meth:`stop`.
+
+        Returns the summary (timing statistics + counters). Raises NodeMissingError /
+        FirmwareError at start-up; the brakes are left at zero current in every case."""
+        cfg = self.cfg
+        started: list[Recorder] = []
+        self._t0 = time.monotonic()
+        try:
+            self.writer.start()
+            for r in self.recorders:
+                r.start()
+                started.append(r)
+            self.mode = "waiting"
+            self.client.wait_for_nodes(cfg.heartbeat_timeout, nodes=("encoder",))
+            self.rt_state = rt.apply(cfg.rt_priority or None, cfg.cpu)
+            for w in self.rt_state.warnings:
+                self.say(f"daemon: warning: {w}")
+            try:
+                self._loop(n_cycles, duration)
+            finally:
+                rt.restore(self.rt_state)
+        finally:
+            self.mode = "stopped"
+            try:
+                self.client.close()  # zero current, always
+            finally:
+                self.writer.close()
+                for r in reversed(started):
+                    try:
+                        r.stop()
+                    except Exception as err:  # one failing recorder must not hide the others
+                        log.error("recorder %r failed to stop: %s", r, err)
+                self.summary = self._summary()
+        return self.summary
+
+    def _loop(self, n_cycles: int | None, duration: float | None) -> None:
+        cfg, client, step, ring, timing = self.cfg, self.client, self.step, self.ring, self.timing
+        dt = cfg.dt
+        period_ns = int(round(dt * 1e9))
+        frame_timeout_ns = int(round(cfg.frame_timeout * 1e9))
+        stale_ns = int(round(cfg.stale_limit * 1e9))
+        budget_half = timing.budget_ns // 2
+        pc = time.perf_counter_ns
+        start = pc()
+        end = None if duration is None else start + int(duration * 1e9)
+        hb_deadline = start + int(cfg.heartbeat_timeout * 1e9)
+        brake_seen = client.nodes["brake"]
+        got_any = False
+        last_fresh = start
+        timer_next = start + frame_timeout_ns
+        state = None
+        prev_arrival = 0
+        x_guess = self.x_guess
+        stop = self._stop
+        wait, send, write, record = client.wait_encoder, client.send_brake, ring.write, timing.record
+        idle = rt.idle_collect
+        self.mode = "running"
+        while not stop.is_set():
+            left = timer_next - pc()
+            if wait(left * 1e-9 if left > 0 else 0.0):
+                arrival = client.arrival_ns
+                got_any = True
+                flags = FLAG_BOOT if client.status & ENC_STATUS_REBOOT else 0
+                if self.mode == "stale":
+                    self._resume(arrival - last_fresh)
+                meas = Measurement(client.k * dt, client.theta)
+                stepped = client.step
+                try:
+                    if state is None or stepped == 0:
+                        state = step.initial_state(meas, x_guess)
+                        flags |= FLAG_RESYNC
+                        stepped = 0
+                    state, cmd, tel = step.step(state, meas)
+                    cur = cmd.current
+                except Exception as err:
+                    self._step_failed(err)
+                    state, cur, tel, cmd = None, (0.0, 0.0, 0.0), None, None
+                    flags |= FLAG_ERROR
+                send(cur)
+                done = pc()
+                c = record(arrival, done, stepped)
+                self.cycles += 1
+                if tel is not None:
+                    th, qd, x, fh, fd, tau = tel.theta, tel.theta_dot, tel.x, tel.F_hat, tel.F_d, cmd.tau
+                else:
+                    th, qd, x, fh, fd, tau = meas.theta, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3
+                self._row = write(
+                    meas.t, client.k, client.counter, flags, th[0], th[1], th[2], qd[0], qd[1], qd[2],
+                    x[0], x[1], x[2], fh[0], fh[1], fh[2], fd[0], fd[1], fd[2], tau[0], tau[1], tau[2],
+                    cur[0], cur[1], cur[2], np.nan, np.nan, np.nan, c * 1e-3,
+                    (arrival - prev_arrival) * 1e-3 if stepped == 1 else np.nan)
+                prev_arrival = arrival
+                self._row_counter = client.counter
+                last_fresh = arrival
+                timer_next = arrival + frame_timeout_ns
+                if n_cycles is not None and self.cycles >= n_cycles:
+                    break
+                if c < budget_half:
+                    idle()
+            else:
+                now = pc()
+                timing.timeouts += 1
+                timer_next = max(timer_next + period_ns, now)
+                if now - last_fresh > stale_ns:
+                    if self.mode != "stale":
+                        self._enter_stale(now - last_fresh, got_any)
+                    client.zero_brakes()
+                if not got_any and now > hb_deadline:
+                    raise NodeMissingError(
+                        f"the encoder node (0x{client.ids.heartbeat_encoder:03X}) sends heartbeats but no "
+                        f"ENCODER frame (0x{client.ids.encoder:03X}) arrived within "
+                        f"{cfg.heartbeat_timeout:g} s")
+            if not brake_seen.seen and pc() > hb_deadline:
+                client.raise_missing(("brake",), cfg.heartbeat_timeout)
+            if end is not None and pc() >= end:
+                break
+
+    # ------------------------------------------------------------------ events (rare; may print)
+    def _enter_stale(self, gap_ns: int, got_any: bool) -> None:
+        self.mode = "stale"
+        self.stale_events += 1
+        what = "no fresh encoder sample" if got_any else "no encoder sample yet"
+        self.stale_reason = (f"{what} for {gap_ns / 1e6:.1f} ms (limit {self.cfg.stale_limit * 1e3:g} ms): "
+                             "brakes zero")
+        self.timing.forget_period()
+        self.client.resync()
+        self.say(f"daemon: STALE: {self.stale_reason}")
+
+    def _resume(self, gap_ns: int) -> None:
+        self.mode = "running"
+        self.say(f"daemon: encoder data back after {gap_ns / 1e6:.1f} ms: control resumed")
+        self.stale_reason = ""
+
+    def _step_failed(self, err: Exception) -> None:
+        self.step_errors += 1
+        if self.step_errors == 1 or self.step_errors % 1000 == 0:
+            log.error("ControlStep failed (%d so far): %s: %s — zero current sent, state re-initialised",
+                      self.step_errors, type(err).__name__, err, exc_info=self.step_errors == 1)
+
+    def _on_truth(self, force, counter: int) -> None:
+        if counter == self._row_counter and self._row >= 0:
+            self.ring.patch(self._row, self._col_truth, force[0], force[1], force[2])
+
+    # ------------------------------------------------------------------ status
+    def _status_tick(self) -> None:
+        """Called by the writer thread every status_every s."""
+        snap = self.timing.snapshot()
+        now = time.monotonic()
+        window = snap.minus(self._snap)
+        seconds = now - (self._snap_t or self._t0)
+        self._snap, self._snap_t = snap, now
+        mode = self.mode.upper() if self.mode == "stale" else self.mode
+        line = f"daemon: {now - self._t0:7.1f} s {mode:<8} {status_line(window, seconds)}"
+        if self.mode == "stale":
+            line += f"  ({self.stale_reason})"
+        self.say(line)
+
+    def _summary(self) -> dict:
+        s = self.timing.summary()
+        s.update({
+            "stale_events": self.stale_events,
+            "reboots_noticed": self.client.reboots,
+            "telemetry_rows": self.writer.rows_written,
+            "telemetry_dropped": self.writer.dropped,
+            "send_errors": self.client.send_errors,
+            "step_errors": self.step_errors,
+            "client": self.client.counters(),
+            "rt": None if self.rt_state is None else {
+                "fifo": self.rt_state.fifo, "cpu": self.rt_state.cpu, "warnings": self.rt_state.warnings},
+        })
+        if self.writer.error is not None:
+            s["telemetry_error"] = repr(self.writer.error)
+        return s
+
+    def table(self) -> str:
+        return format_table(self.summary or self._summary())
+
+
+__all__ = ["Daemon", "Recorder", "build_step"]

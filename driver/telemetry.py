@@ -1,0 +1,231 @@
+"""Telemetry: a preallocated ring buffer the loop writes, drained to disk by another thread.
+
+The loop's cost per cycle is one ``struct.pack_into`` of a fixed row of float64s into the ring's
+numpy buffer (no allocation, no I/O). Row ``i`` becomes visible to the reader only when row
+``i + 1`` is written (or at :meth:`TelemetryRing.commit`), so the loop may still :meth:`patch` the
+newest row — the TRUTH frame of a sample arrives after the command has gone out.
+
+:class:`TelemetryWriter` (a thread) wakes every ``every`` seconds, copies the new rows out and
+appends them to the file: ``.csv`` (header + rows) or ``.npz`` (rows streamed raw to ``PATH.part``,
+turned into one array per quantity at close — ``t``, ``theta`` (n, 3), ...). With no path it keeps
+them in memory (:meth:`TelemetryWriter.arrays`), for the in-process API and tests. If the writer
+falls more than a ring behind, the oldest rows are lost and counted (``dropped``), never the loop
+blocked. The thread can also run a periodic callback (the daemon's status line).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+#: (name, width) of each quantity in a row, in order
+FIELDS: tuple[tuple[str, int], ...] = (
+    ("t", 1), ("k", 1), ("counter", 1), ("flags", 1),
+    ("theta", 3), ("theta_dot", 3), ("x", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
+    ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
+)
+#: ``flags`` column bits: the node was booting; the loop state was (re)initialised at this sample;
+#: the ControlStep failed at this sample (zero current was sent)
+FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR = 1, 2, 4
+FORMATS = (".npz", ".csv")
+
+
+def columns(fields: Sequence[tuple[str, int]] = FIELDS) -> list[str]:
+    """Flat column names: ``theta_0``, ``theta_1``, ... for vectors."""
+    out = []
+    for name, w in fields:
+        out.extend([name] if w == 1 else [f"{name}_{i}" for i in range(w)])
+    return out
+
+
+def offsets(fields: Sequence[tuple[str, int]] = FIELDS) -> dict[str, int]:
+    """Column index where each quantity starts."""
+    out, i = {}, 0
+    for name, w in fields:
+        out[name] = i
+        i += w
+    return out
+
+
+def split(rows: np.ndarray, fields: Sequence[tuple[str, int]] = FIELDS) -> dict[str, np.ndarray]:
+    """(n, W) rows -> one array per quantity ((n,) or (n, width))."""
+    out, i = {}, 0
+    for name, w in fields:
+        out[name] = rows[:, i] if w == 1 else rows[:, i:i + w]
+        i += w
+    return out
+
+
+class TelemetryRing:
+    """Fixed-capacity ring of float64 rows; one writer (the loop), one reader (the writer thread)."""
+
+    def __init__(self, capacity: int = 16384, fields: Sequence[tuple[str, int]] = FIELDS) -> None:
+        if capacity < 2:
+            raise ValueError(f"telemetry capacity must be ≥ 2 rows, got {capacity!r}")
+        self.fields = tuple(fields)
+        self.width = sum(w for _, w in self.fields)
+        self.capacity = int(capacity)
+        self.buf = np.full((self.capacity, self.width), np.nan)
+        self._mem = memoryview(self.buf).cast("B")
+        self._row = struct.Struct(f"<{self.width}d")
+        self._stride = 8 * self.width
+        self.head = 0  # rows written so far (the next row's number)
+        self.committed = 0  # rows visible to the reader
+
+    def write(self, *values: float) -> int:
+        """Append one row (exactly ``width`` numbers); returns its row number."""
+        n = self.head
+        self._row.pack_into(self._mem, (n % self.capacity) * self._stride, *values)
+        self.committed = n  # the previous row is final now
+        self.head = n + 1
+        return n
+
+    def patch(self, row: int, col: int, *values: float) -> bool:
+        """Overwrite columns ``col..`` of a row not yet committed; False if it is too late."""
+        if row < self.committed or row >= self.head:
+            return False
+        base = (row % self.capacity) * self._stride + 8 * col
+        struct.pack_into(f"<{len(values)}d", self._mem, base, *values)
+        return True
+
+    def commit(self) -> None:
+        """Make every written row visible (at the end of a run)."""
+        self.committed = self.head
+
+    def read(self, start: int) -> tuple[np.ndarray, int, int]:
+        """Rows ``start..committed`` as a copy; returns (rows, next start, rows lost to overrun)."""
+        end = self.committed
+        lost = 0
+        if end - start > self.capacity - 1:  # the loop lapped the reader: the oldest are gone
+            lost = end - (self.capacity - 1) - start
+            start = end - (self.capacity - 1)
+        if end <= start:
+            return self.buf[:0].copy(), start, lost
+        a, b = start % self.capacity, end % self.capacity
+        if a < b:
+            rows = self.buf[a:b].copy()
+        else:
+            rows = np.concatenate([self.buf[a:], self.buf[:b]])
+        return rows, end, lost
+
+
+class TelemetryWriter:
+    """Drains a ring every ``every`` s to ``path`` (.npz/.csv) or to memory (``path=None``)."""
+
+    def __init__(self, ring: TelemetryRing, path: str | os.PathLike | None = None, every: float = 0.1,
+                 callback: Callable[[], None] | None = None, callback_every: float = 0.0) -> None:
+        self.ring = ring
+        self.path = None if path is None else Path(path)
+        if self.path is not None and self.path.suffix.lower() not in FORMATS:
+            raise ValueError(f"telemetry file {str(self.path)!r}: expected a {' or '.join(FORMATS)} suffix")
+        self.every = float(every)
+        self.callback = callback
+        self.callback_every = float(callback_every)
+        self.rows_written = 0
+        self.dropped = 0
+        self.error: BaseException | None = None
+        self._chunks: list[np.ndarray] = []
+        self._next = 0
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._fh = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self) -> TelemetryWriter:
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self.path.suffix.lower() == ".csv":
+                self._fh = open(self.path, "w")  # noqa: SIM115 (closed in close())
+                self._fh.write(",".join(columns(self.ring.fields)) + "\n")
+            else:
+                self._fh = open(self._part, "wb")  # noqa: SIM115
+        self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def _part(self) -> Path:
+        assert self.path is not None
+        return self.path.with_name(self.path.name + ".part")
+
+    def close(self) -> None:
+        """Stop the thread, write every committed row, finish the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self.ring.commit()
+        self.drain()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+            if self.path is not None and self.path.suffix.lower() == ".npz":
+                self._finish_npz()
+
+    def __enter__(self) -> TelemetryWriter:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ work
+    def _run(self) -> None:
+        next_cb = time.monotonic() + self.callback_every
+        try:
+            while not self._stop.wait(self.every):
+                self.drain()
+                if self.callback is not None and self.callback_every > 0 and time.monotonic() >= next_cb:
+                    next_cb += self.callback_every
+                    self.callback()
+        except BaseException as err:  # keep the loop alive; the daemon reports it at exit
+            self.error = err
+
+    def drain(self) -> int:
+        """Move the new committed rows out of the ring; returns how many."""
+        with self._lock:
+            rows, self._next, lost = self.ring.read(self._next)
+            self.dropped += lost
+            if len(rows) == 0:
+                return 0
+            if self._fh is None:
+                self._chunks.append(rows)
+            elif self.path is not None and self.path.suffix.lower() == ".csv":
+                np.savetxt(self._fh, rows, delimiter=",", fmt="%.10g")
+                self._fh.flush()
+            else:
+                rows.tofile(self._fh)
+                self._fh.flush()
+            self.rows_written += len(rows)
+            return len(rows)
+
+    def _finish_npz(self) -> None:
+        raw = np.fromfile(self._part, dtype=np.float64).reshape(-1, self.ring.width)
+        np.savez(self.path, columns=np.array(columns(self.ring.fields)), **split(raw, self.ring.fields))
+        self._part.unlink()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything kept in memory so far (``path=None``), one array per quantity."""
+        with self._lock:
+            rows = (np.concatenate(self._chunks) if self._chunks
+                    else np.zeros((0, self.ring.width)))
+        return split(rows, self.ring.fields)
+
+
+def load(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a telemetry file (.npz or .csv) back as one array per quantity."""
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files if k != "columns"}
+    rows = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+    return split(rows)

@@ -1,0 +1,173 @@
+"""``haptics daemon``: the 1 kHz control loop on a CAN bus (driver/daemon.py).
+
+Examples::
+
+    haptics hub &                                        # the bus
+    haptics sim --scenario 3 --truth &                   # a device (or real hardware)
+    haptics daemon --config driver/example_daemon.toml --telemetry run.npz --log-can run.blf
+
+One ControlStep per encoder frame; a status line every ``loop.status_every`` seconds and the full
+timing table at exit. SIGINT/SIGTERM: brakes to zero, telemetry and CAN log flushed, exit 0.
+Exit 2 for a bad config (one line naming the key) or a bus that cannot be opened, 1 if the device
+does not answer (the message names the missing node) or the loop failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import can
+
+_NO_SECOND_CONNECTION = ("slcan", "serial")
+
+
+class CanRecorder:
+    """``--log-can``: python-can's Logger fed by a Notifier on a second connection to the bus.
+
+    A second connection sees the bus as any other node does: the device's frames and the daemon's
+    own commands, in bus order. The writer is ``haptics log``'s (tools/canlog.py). On stop it keeps
+    recording until the bus has been quiet for ``drain`` s (max 2 s), so the final zero-current
+    commands are in the file, then flushes and closes it.
+    """
+
+    def __init__(self, bus: can.BusABC, path: str | Path, drain: float = 0.1) -> None:
+        from tools.canlog import Counter, _writer
+
+        self.bus = bus
+        self.path = Path(path)
+        self.writer = _writer(self.path, 0)
+        self.counter = Counter()
+        self.drain = drain
+        self.notifier: can.Notifier | None = None
+
+    def start(self) -> None:
+        self.notifier = can.Notifier(self.bus, [self.writer, self.counter], timeout=0.05)
+
+    def stop(self) -> None:
+        try:
+            if self.notifier is not None:
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() - self.counter.last_rx < self.drain and time.monotonic() < deadline:
+                    time.sleep(self.drain / 4)
+                self.notifier.stop(timeout=5.0)  # joins the reader, stops (flushes, closes) the writer
+            else:
+                self.writer.stop()
+        finally:
+            self.bus.shutdown()
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from driver.transport import add_bus_args
+
+    p = sub.add_parser("daemon", help="run the 1 kHz control loop (Kalman velocity, observer, controller)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_args(p)
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="daemon configuration (see driver/example_daemon.toml; default: all defaults)")
+    p.add_argument("--telemetry", metavar="PATH", help="write telemetry to PATH (.npz or .csv)")
+    p.add_argument("--log-can", metavar="FILE", help="record the bus traffic (.asc, .blf, .log, .csv)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--cycles", type=int, metavar="N", help="stop after N control cycles")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run the loop at SCHED_FIFO priority P (falls back with a warning)")
+    p.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N (falls back with a warning)")
+    p.add_argument("--status-every", type=float, metavar="S", help="seconds between status lines (0: none)")
+    p.add_argument("--stats-json", metavar="PATH", help="write the exit statistics as JSON")
+    p.add_argument("--quiet", action="store_true", help="no status lines (the exit table is still printed)")
+    p.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace):
+    from driver.config import DaemonConfig, load_config
+
+    cfg = load_config(args.config) if args.config else DaemonConfig()
+    over = {}
+    if args.rt_priority is not None:
+        over["rt_priority"] = args.rt_priority
+    if args.cpu is not None:
+        over["cpu"] = args.cpu
+    if args.status_every is not None:
+        over["status_every"] = args.status_every
+    if args.node_base is not None:
+        over["node_base"] = args.node_base
+    return replace(cfg, **over) if over else cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    from driver.client import FirmwareError, NodeMissingError
+    from driver.config import ConfigError
+    from driver.daemon import Daemon
+    from driver.transport import BusOpenError, bus_config, open_bus
+
+    err = sys.stderr
+    try:
+        cfg = _config(args)
+        if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+            raise ConfigError(f"--rt-priority: expected 1..99 (0: off), got {args.rt_priority}")
+        if args.telemetry and Path(args.telemetry).suffix.lower() not in (".npz", ".csv"):
+            raise ConfigError("--telemetry: expected a file name ending in .npz or .csv, "
+                              f"got {args.telemetry!r}")
+    except ConfigError as e:
+        print(f"haptics daemon: {e}", file=err)
+        return 2
+    try:
+        bus = open_bus(args)
+    except BusOpenError as e:
+        print(f"haptics daemon: {e}", file=err)
+        return 2
+    recorders = []
+    try:
+        if args.log_can:
+            if bus_config(args).get("interface") in _NO_SECOND_CONNECTION:
+                raise BusOpenError("--log-can needs a bus a second program can join (the hub, socketcan); "
+                                   "this interface is point to point")
+            recorders.append(CanRecorder(open_bus(args), args.log_can))
+        status = None if args.quiet else (lambda line: print(line, flush=True))
+        daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True)
+    except (BusOpenError, ConfigError, ValueError, OSError) as e:
+        for r in recorders:
+            r.stop()
+        bus.shutdown()
+        print(f"haptics daemon: {e}", file=err)
+        return 2
+
+    def on_signal(signum, frame) -> None:
+        daemon.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    where = getattr(bus, "channel_info", str(bus))
+    scene = cfg.scene["type"]
+    if scene == "profile":
+        scene += f" (scenario {cfg.scene['scenario']})"
+    print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}, observer {cfg.observer} "
+          f"(gain {cfg.gain():g}), velocity {cfg.velocity_filter}, scene {scene}", flush=True)
+    code = 0
+    try:
+        daemon.run(n_cycles=args.cycles, duration=args.duration)
+    except (NodeMissingError, FirmwareError) as e:
+        print(f"haptics daemon: {e}", file=err)
+        code = 1
+    except Exception as e:  # the loop crashed: the brakes were zeroed by run()'s shutdown
+        print(f"haptics daemon: loop failed: {type(e).__name__}: {e}", file=err)
+        code = 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    print("haptics daemon: stopped; brakes at zero current", flush=True)
+    print(daemon.table(), flush=True)
+    if args.telemetry:
+        print(f"haptics daemon: telemetry {daemon.writer.rows_written} rows -> {args.telemetry}", flush=True)
+    if args.log_can and recorders:
+        print(f"haptics daemon: CAN log {recorders[0].counter.count} frames -> {args.log_can}", flush=True)
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(daemon.summary, indent=2, default=str) + "\n")
+    if daemon.writer.error is not None:
+        print(f"haptics daemon: telemetry writer failed: {daemon.writer.error!r}", file=err)
+        code = code or 1
+    return code
