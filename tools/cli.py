@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "log": "tools.canlog",
     "decode": "tools.decode",
     "sim": "firmware_sim.cli_sim",
+    "daemon": "tools.cli_daemon",
 }
 
 
