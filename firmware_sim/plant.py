@@ -47,26 +47,6 @@ class PlantState:
 
 
 @njit
-def accel(x: tuple, v: tuple, F: tuple, tau_b: tuple, P: tuple, G: tuple) -> tuple:
-    """(status, ẍ) of the task-space model."""
-    Ia, m, cd = P[0], P[1], P[2]
-    st, _, theta, J, h = evaluate(x, v, True, G)
-    if st != OK:
-        return st, (0.0, 0.0, 0.0)
-    qd = mat3.matvec(J, v)
-    ga = gravity_arm(theta, P, G)
-    jt = (
-        tau_b[0] - cd * qd[0] - ga[0] - Ia * h[0],
-        tau_b[1] - cd * qd[1] - ga[1] - Ia * h[1],
-        tau_b[2] - cd * qd[2] - ga[2] - Ia * h[2],
-    )
-    f = mat3.matTvec(J, jt)
-    rhs = (F[0] + m * P[4] + f[0], F[1] + m * P[5] + f[1], F[2] + m * P[6] + f[2])
-    Lam = mat3.add_diag(mat3.scale(mat3.AtA(J), Ia), m)
-    return OK, mat3.matvec(mat3.inv(Lam), rhs)
-
-
-@njit
 def _hand(f: tuple, x: tuple, v: tuple, K: float, B: float, rest: tuple) -> tuple:
     return (
         f[0] - K * (x[0] - rest[0]) - B * v[0],
@@ -75,42 +55,15 @@ def _hand(f: tuple, x: tuple, v: tuple, K: float, B: float, rest: tuple) -> tupl
     )
 
 
-@njit
-def rk4_step(x: tuple, v: tuple, h: float, f1: tuple, f2: tuple, f4: tuple, K: float, B: float,
-             rest: tuple, tau_b: tuple, P: tuple, G: tuple) -> tuple:
-    """(status, x, ẋ) after one RK4 step; f1/f2/f4 the hand profile at t, t+h/2, t+h."""
-    s1, a1 = accel(x, v, _hand(f1, x, v, K, B, rest), tau_b, P, G)
-    x2 = (x[0] + 0.5 * h * v[0], x[1] + 0.5 * h * v[1], x[2] + 0.5 * h * v[2])
-    v2 = (v[0] + 0.5 * h * a1[0], v[1] + 0.5 * h * a1[1], v[2] + 0.5 * h * a1[2])
-    s2, a2 = accel(x2, v2, _hand(f2, x2, v2, K, B, rest), tau_b, P, G)
-    x3 = (x[0] + 0.5 * h * v2[0], x[1] + 0.5 * h * v2[1], x[2] + 0.5 * h * v2[2])
-    v3 = (v[0] + 0.5 * h * a2[0], v[1] + 0.5 * h * a2[1], v[2] + 0.5 * h * a2[2])
-    s3, a3 = accel(x3, v3, _hand(f2, x3, v3, K, B, rest), tau_b, P, G)
-    x4 = (x[0] + h * v3[0], x[1] + h * v3[1], x[2] + h * v3[2])
-    v4 = (v[0] + h * a3[0], v[1] + h * a3[1], v[2] + h * a3[2])
-    s4, a4 = accel(x4, v4, _hand(f4, x4, v4, K, B, rest), tau_b, P, G)
-    st = max(s1, s2, s3, s4)
-    k = h / 6.0
-    xn = (
-        x[0] + k * (v[0] + 2.0 * v2[0] + 2.0 * v3[0] + v4[0]),
-        x[1] + k * (v[1] + 2.0 * v2[1] + 2.0 * v3[1] + v4[1]),
-        x[2] + k * (v[2] + 2.0 * v2[2] + 2.0 * v3[2] + v4[2]),
-    )
-    vn = (
-        v[0] + k * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0]),
-        v[1] + k * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1]),
-        v[2] + k * (a1[2] + 2.0 * a2[2] + 2.0 * a3[2] + a4[2]),
-    )
-    return st, xn, vn
-
-
 # brake modes per joint
 SLIDE_POS, SLIDE_NEG, STUCK, FREE = 1, -1, 0, 2
 
 
 @njit
-def accel_modes(x: tuple, v: tuple, F: tuple, u: tuple, modes: tuple, P: tuple, G: tuple) -> tuple:
-    """(status, ẍ, τ_brake) with sliding joints at ∓u_i and stuck joints held (θ̈_i = 0)."""
+def accel_modes(x: tuple, v: tuple, F: tuple, u: tuple, modes: tuple, tau_fixed: tuple, P: tuple,
+                G: tuple) -> tuple:
+    """(status, ẍ, τ_brake) of the task-space model: sliding joints get ∓u_i, stuck joints are held
+    (θ̈_i = 0), and ``tau_fixed`` is a joint torque applied as given (``Plant.step``)."""
     Ia, m, cd = P[0], P[1], P[2]
     st, _, theta, J, h = evaluate(x, v, True, G)
     z3 = (0.0, 0.0, 0.0)
@@ -118,12 +71,12 @@ def accel_modes(x: tuple, v: tuple, F: tuple, u: tuple, modes: tuple, P: tuple, 
         return st, z3, z3
     qd = mat3.matvec(J, v)
     ga = gravity_arm(theta, P, G)
-    tsl = [0.0, 0.0, 0.0]
+    tsl = [tau_fixed[0], tau_fixed[1], tau_fixed[2]]
     for i in range(3):
         if modes[i] == SLIDE_POS:
-            tsl[i] = -u[i]
+            tsl[i] -= u[i]
         elif modes[i] == SLIDE_NEG:
-            tsl[i] = u[i]
+            tsl[i] += u[i]
     jt = (
         tsl[0] - cd * qd[0] - ga[0] - Ia * h[0],
         tsl[1] - cd * qd[1] - ga[1] - Ia * h[1],
@@ -149,18 +102,18 @@ def accel_modes(x: tuple, v: tuple, F: tuple, u: tuple, modes: tuple, P: tuple, 
 
 @njit
 def rk4_modes(x: tuple, v: tuple, h: float, f1: tuple, f2: tuple, f4: tuple, K: float, B: float,
-              rest: tuple, u: tuple, modes: tuple, P: tuple, G: tuple) -> tuple:
+              rest: tuple, u: tuple, modes: tuple, tau_fixed: tuple, P: tuple, G: tuple) -> tuple:
     """(status, x, ẋ, τ_brake at the step start) after one RK4 step with the brake modes held."""
-    s1, a1, tau = accel_modes(x, v, _hand(f1, x, v, K, B, rest), u, modes, P, G)
+    s1, a1, tau = accel_modes(x, v, _hand(f1, x, v, K, B, rest), u, modes, tau_fixed, P, G)
     x2 = (x[0] + 0.5 * h * v[0], x[1] + 0.5 * h * v[1], x[2] + 0.5 * h * v[2])
     v2 = (v[0] + 0.5 * h * a1[0], v[1] + 0.5 * h * a1[1], v[2] + 0.5 * h * a1[2])
-    s2, a2, _ = accel_modes(x2, v2, _hand(f2, x2, v2, K, B, rest), u, modes, P, G)
+    s2, a2, _ = accel_modes(x2, v2, _hand(f2, x2, v2, K, B, rest), u, modes, tau_fixed, P, G)
     x3 = (x[0] + 0.5 * h * v2[0], x[1] + 0.5 * h * v2[1], x[2] + 0.5 * h * v2[2])
     v3 = (v[0] + 0.5 * h * a2[0], v[1] + 0.5 * h * a2[1], v[2] + 0.5 * h * a2[2])
-    s3, a3, _ = accel_modes(x3, v3, _hand(f2, x3, v3, K, B, rest), u, modes, P, G)
+    s3, a3, _ = accel_modes(x3, v3, _hand(f2, x3, v3, K, B, rest), u, modes, tau_fixed, P, G)
     x4 = (x[0] + h * v3[0], x[1] + h * v3[1], x[2] + h * v3[2])
     v4 = (v[0] + h * a3[0], v[1] + h * a3[1], v[2] + h * a3[2])
-    s4, a4, _ = accel_modes(x4, v4, _hand(f4, x4, v4, K, B, rest), u, modes, P, G)
+    s4, a4, _ = accel_modes(x4, v4, _hand(f4, x4, v4, K, B, rest), u, modes, tau_fixed, P, G)
     k = h / 6.0
     xn = (
         x[0] + k * (v[0] + 2.0 * v2[0] + 2.0 * v3[0] + v4[0]),
@@ -200,8 +153,9 @@ def release(x: tuple, v: tuple, u: tuple, F: tuple, modes: tuple, reversing: boo
     with no brake torque for this step (FREE), so its brake never pushes it along.
     """
     m = [modes[0], modes[1], modes[2]]
+    z3 = (0.0, 0.0, 0.0)
     for _ in range(3):
-        _, _, tau = accel_modes(x, v, F, u, (m[0], m[1], m[2]), P, G)
+        _, _, tau = accel_modes(x, v, F, u, (m[0], m[1], m[2]), z3, P, G)
         worst, over = -1, 0.0
         for i in range(3):
             if m[i] == STUCK and abs(tau[i]) - u[i] > over:
@@ -235,7 +189,7 @@ def brake_substep(x: tuple, v: tuple, h: float, f1: tuple, f2: tuple, f4: tuple,
             m[i] = SLIDE_POS if qd[i] > 0.0 else SLIDE_NEG
     F1 = _hand(f1, x, v, K, B, rest)
     modes = release(x, v, u, F1, (m[0], m[1], m[2]), False, P, G)
-    st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, P, G)
+    st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, z3, P, G)
     if st == OK:
         st2, _, _, Jn, _ = evaluate(xn, z3, False, G)
         if st2 == OK:
@@ -249,11 +203,14 @@ def brake_substep(x: tuple, v: tuple, h: float, f1: tuple, f2: tuple, f4: tuple,
             if changed:
                 v = project_stuck(x, v, (r[0] == STUCK, r[1] == STUCK, r[2] == STUCK), P, G)
                 modes = release(x, v, u, F1, (r[0], r[1], r[2]), True, P, G)
-                st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, P, G)
+                st, xn, vn, tau = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, u, modes, z3, P, G)
     if st != OK:
         return st, x, v, modes, tau
     vn = project_stuck(xn, vn, (modes[0] == STUCK, modes[1] == STUCK, modes[2] == STUCK), P, G)
     return OK, xn, vn, modes, tau
+
+
+_ALL_FREE = (FREE, FREE, FREE)
 
 
 class Plant:
@@ -279,7 +236,8 @@ class Plant:
             f1 = prof(t)
             f2 = prof(t + 0.5 * h)
             f4 = prof(t + h - LEFT_LIMIT)
-            st, x, v = rk4_step(x, v, h, f1, f2, f4, K, B, rest, tau_b, self.P, self.kin.G)
+            st, x, v, _ = rk4_modes(x, v, h, f1, f2, f4, K, B, rest, ZERO3, _ALL_FREE, tau_b,
+                                    self.P, self.kin.G)
             if st != OK:
                 raise WorkspaceError(f"plant left the workspace during t = {t:.4f} s (x = {x} m)")
             t += h
