@@ -20,6 +20,7 @@ BENCHES = {
     "offline": ("tools.bench_offline:run", "offline pipeline (plant + observers [+ brakes + controller])"),
     "controller": ("tools.bench_controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
     "brake": ("firmware_sim.brake:bench_brake", "Preisach brake and host compensator, µs per 1 ms sample"),
+    "kalman": ("tools.bench_kalman:run", "Kalman velocity filter vs filterpy per cycle; --tune: the q rule"),
 }
 
 

@@ -4,6 +4,11 @@ The same ControlStep the daemon runs; only the shell differs. Each sample k:
 measure θ, θ̇ (and the true hand force, the "force sensor") → ControlStep → the brake node's
 model turns the current command into torque magnitudes → integrate the plant over one period.
 Scenarios with no desired force (S1, S2) run in free motion: no controller, brakes released.
+
+Sensing (``estimator.sensing.Sensing``): ideal by default (true θ, θ̇, as the paper). With
+``encoder_kalman`` the host sees what the bus delivers — the plant's θ quantised by the encoder
+node's own function (floor, staggered mounting offsets), put in the wire unit, decoded by the
+host's decode — and no θ̇: ControlStep estimates it with the Kalman velocity filter.
 """
 
 from __future__ import annotations
@@ -22,13 +27,15 @@ from estimator.hysteresis import LinearBrakeMap, calibrate
 from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
+from estimator.sensing import Sensing
 from firmware_sim.brake import ParticleBrake, brake_for_scenario
+from firmware_sim.encoder_node import quantise, to_wire
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
 
 ESTIMATORS = ("ndo", "ndo_best", "momentum")
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
-        "tau_expected", "tau_brake", "F_disp", "F_disp_true")
+        "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat")
 
 
 @dataclass
@@ -54,6 +61,8 @@ class RunResult:
     controlled: bool = False
     user_force: str = "observer"
     compensated: bool = False
+    sensing: Sensing = Sensing()
+    theta_dot_hat: np.ndarray | None = None  # the rate the host used (= theta_dot when ideal)
 
     @property
     def realtime_factor(self) -> float:
@@ -88,6 +97,18 @@ def host_brake_map(scn: Scenario, params: DeviceParams, compensated: bool, dt: f
     return LinearBrakeMap(params)
 
 
+def encoder_reading(sensing: Sensing) -> Callable[[tuple], tuple]:
+    """True θ → the angles the host decodes, exactly as on the bus: the encoder node's quantiser
+    (floor, mounting offsets), its wire conversion, then the host decode (half-count corrected).
+    Above 16 bits (offline-only "noise-free" checks) the register value is decoded directly."""
+    b, (o0, o1, o2) = sensing.encoder_bits, sensing.offsets_rad
+    decode = sensing.decode
+    if sensing.on_wire:
+        return lambda th: decode((to_wire(quantise(th[0], b, o0), b), to_wire(quantise(th[1], b, o1), b),
+                                  to_wire(quantise(th[2], b, o2), b)))
+    return lambda th: decode((quantise(th[0], b, o0), quantise(th[1], b, o1), quantise(th[2], b, o2)))
+
+
 def run_scenario(
     scn: Scenario,
     estimator: str = "momentum",
@@ -96,6 +117,7 @@ def run_scenario(
     observer=None,
     user_force: str = "observer",
     compensated: bool = False,
+    sensing: Sensing | None = None,
 ) -> RunResult:
     params = params or scenario_params(scn)
     obs = observer or observer_for(scn, estimator, params)
@@ -105,19 +127,25 @@ def run_scenario(
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
     controlled = not scn.desired.is_zero
+    sensing = sensing or Sensing()
+    # a joint-state estimator (observer with rate(), e.g. the augmented Kalman filter) estimates θ̇ itself
+    velocity = None if hasattr(obs, "rate") else sensing.velocity_filter(dt)
+    read = None if sensing.ideal else encoder_reading(sensing)
     if controlled:
-        step = ControlStep(params, obs, dt=dt, controller=ForceApproximation(params, dt=dt),
+        step = ControlStep(params, obs, dt=dt, velocity=velocity,
+                           controller=ForceApproximation(params, dt=dt),
                            brake_map=host_brake_map(scn, params, compensated, dt),
                            user_force=user_force)
         brake = brake_for_scenario(scn.hysteresis, params)
     else:
-        step = ControlStep(params, obs, dt=dt)
+        step = ControlStep(params, obs, dt=dt, velocity=velocity)
         brake = None
 
     rows: list[tuple] = []
     append = rows.append
     theta, qd = plant.joint_state()
-    state = step.initial_state(Measurement(0.0, theta, qd), scn.start)
+    meas0 = Measurement(0.0, theta, qd) if read is None else Measurement(0.0, read(theta))
+    state = step.initial_state(meas0, scn.start)
     desired = scn.desired
     every = max(1, n // 100)
     wall0 = time.perf_counter()
@@ -126,7 +154,11 @@ def run_scenario(
         ps = plant.state
         theta, qd = plant.joint_state()
         F_true = op.force(t, ps.x, ps.xdot)
-        state, cmd, tel = step.step(state, Measurement(t, theta, qd, F_true), desired(t))
+        if read is None:
+            meas = Measurement(t, theta, qd, F_true)
+        else:  # encoder counts only: no true θ̇ on the host side
+            meas = Measurement(t, read(theta), None, F_true)
+        state, cmd, tel = step.step(state, meas, desired(t))
         tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
         if brake is not None:
             plant.step_brakes(dt, op, brake.step(cmd.current, dt))
@@ -134,7 +166,7 @@ def run_scenario(
             plant.step(dt, op)
         F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
         append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
-                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true))
+                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot))
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
@@ -143,4 +175,4 @@ def run_scenario(
     arr = np.array(rows, dtype=float)  # (n, len(KEYS), 3)
     out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
     return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
-                     user_force=user_force, compensated=compensated, **out)
+                     user_force=user_force, compensated=compensated, sensing=sensing, **out)
