@@ -1,6 +1,9 @@
 """``haptics report``: run scenarios offline and print Table 3 beside the paper.
 
-Sensing is ideal (true θ, θ̇ at 1 kHz, as in the paper). For every scenario × estimator
+Sensing is ideal by default (true θ, θ̇ at 1 kHz, as in the paper). ``--sensing encoder_kalman``
+gives the host only the encoder counts (``--encoder-bits``, staggered mounting offsets, the bus
+path's quantiser and decode) and the Kalman velocity filter's θ̇; ``--sensing all`` runs ideal and
+encoder sensing and prints them side by side. For every sensing × scenario × estimator
 (``ndo`` paper-like gain, ``ndo_best``, ``momentum``) one row: mean / max direction error [deg]
 and mean magnitude error [%] over all samples, plus the same with the samples right after a
 force edge excluded (see ``estimator.metrics`` for the rules). The true force is the total force
@@ -27,9 +30,12 @@ from estimator.force_approx import output_error_pct
 from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
+from estimator.sensing import Sensing
 from tools.runner import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
+SENSING_CHOICES = ("ideal", "encoder_kalman", "all")
+ENCODER_BITS = (12, 14, 16, 24)  # 24: offline-only "noise-free" check (does not fit the wire)
 
 
 def add_parser(sub) -> None:
@@ -42,6 +48,12 @@ def add_parser(sub) -> None:
                    help="run the scenarios described in this TOML file instead of the built-in ones")
     p.add_argument("--estimators", metavar="LIST", default=",".join(ESTIMATORS),
                    help=f"comma-separated subset of {','.join(ESTIMATORS)} (default: all)")
+    p.add_argument("--sensing", choices=SENSING_CHOICES, default="ideal",
+                   help="ideal (true θ, θ̇), encoder_kalman (encoder counts + Kalman θ̇) or all "
+                        "(both, side by side; default: ideal)")
+    p.add_argument("--encoder-bits", metavar="LIST", default="14",
+                   help="encoder resolution(s) [bits/rev] for encoder sensing, comma-separated from "
+                        f"{','.join(map(str, ENCODER_BITS))} (default 14)")
     p.add_argument("--json", metavar="PATH", help="write the rows as JSON (the report contract)")
     p.add_argument("--plots", metavar="DIR", help="write one Fig. 4-style PNG per scenario here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -70,6 +82,36 @@ def select_scenarios(args) -> list[Scenario]:
     return out
 
 
+def select_sensing(args) -> list[Sensing]:
+    kind = getattr(args, "sensing", "ideal")
+    out = [Sensing()] if kind in ("ideal", "all") else []
+    if kind == "ideal":
+        return out
+    bits = []
+    for tok in str(getattr(args, "encoder_bits", "14")).split(","):
+        try:
+            b = int(tok.strip())
+        except ValueError:
+            b = None
+        if b not in ENCODER_BITS:
+            raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not one of "
+                                f"{', '.join(map(str, ENCODER_BITS))}")
+        bits.append(b)
+    return out + [Sensing("encoder_kalman", b) for b in dict.fromkeys(bits)]
+
+
+def sensing_label(sensing: Sensing) -> str:
+    return "ideal" if sensing.ideal else f"{sensing.kind} {sensing.encoder_bits} bit"
+
+
+def sensing_doc(sensing: Sensing) -> dict:
+    if sensing.ideal:
+        return {"sensing": "ideal", "encoder_bits": None}
+    return {"sensing": sensing.kind, "encoder_bits": sensing.encoder_bits,
+            "kalman_q": sensing.q_effective, "process_noise": "continuous white-noise acceleration",
+            "offsets_counts": list(sensing.offsets_counts)}
+
+
 def row_for(res: RunResult) -> dict:
     scn = res.scenario
     edges = scn.force.edges(scn.duration)
@@ -79,7 +121,8 @@ def row_for(res: RunResult) -> dict:
         "scenario": scn.id,
         "estimator": res.estimator,
         "gain": res.gain,
-        "sensing": "ideal",
+        "sensing": res.sensing.kind,
+        "encoder_bits": None if res.sensing.ideal else res.sensing.encoder_bits,
         **{k: allm[k] for k in METRIC_KEYS},
         "samples": allm["samples"],
         "edges_excluded": {**{k: exm[k] for k in METRIC_KEYS}, "samples": exm["samples"],
@@ -116,6 +159,33 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def format_side_by_side(rows: list[dict], sensings: list[Sensing]) -> str:
+    """One line per scenario × estimator (× compensated): mean dir° / mag % per sensing and paper."""
+    keys = [(s.kind, None if s.ideal else s.encoder_bits) for s in sensings]
+    names = [("ideal" if b is None else f"enc {b} bit") for _, b in keys]
+    by = {(r["scenario"], r["estimator"], r["compensated"], r["sensing"], r["encoder_bits"]): r
+          for r in rows}
+    cases = list(dict.fromkeys((r["scenario"], r["estimator"], r["compensated"]) for r in rows))
+    w = 15
+    head = f"{'S':>3} {'estimator':<9} {'comp':>4} | " + " | ".join(f"{n:^{w}}" for n in names)
+    head += f" | {'paper':^{w}}"
+    sub = f"{'':>3} {'':<9} {'':>4} | " + " | ".join(f"{'dir°':>7} {'mag%':>7}" for _ in names + [""])
+    lines = [head, sub, "-" * len(head)]
+    for sid, est, comp in cases:
+        cells, paper = [], None
+        for kind, bits in keys:
+            r = by.get((sid, est, comp, kind, bits))
+            if r is None:
+                cells.append(f"{'–':>7} {'–':>7}")
+                continue
+            paper = paper or r.get("paper")
+            cells.append(f"{r['mean_direction_error_deg']:7.2f} {r['mean_magnitude_error_pct']:7.2f}")
+        cells.append(f"{paper['mean_direction_error_deg']:7.2f} {paper['mean_magnitude_error_pct']:7.2f}"
+                     if paper else f"{'–':>7} {'–':>7}")
+        lines.append(f"{str(sid):>3} {est:<9} {'yes' if comp else '':>4} | " + " | ".join(cells))
+    return "\n".join(lines)
+
+
 def run(args) -> int:
     try:
         scenarios = select_scenarios(args)
@@ -123,44 +193,62 @@ def run(args) -> int:
         bad = [e for e in estimators if e not in ESTIMATORS]
         if bad:
             raise ScenarioError(f"--estimators: unknown {bad[0]!r} (expected {', '.join(ESTIMATORS)})")
+        sensings = select_sensing(args)
     except ScenarioError as err:
         print(f"haptics report: error: {err}", file=sys.stderr)
         return 2
     runs = [(scn, comp) for scn in scenarios for comp in ((False, True) if scn.hysteresis else (False,))]
-    total = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs) * len(estimators)
+    total = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs) * len(estimators) * len(sensings)
     bar = tqdm(total=total, unit="sample", unit_scale=True, disable=args.quiet, file=sys.stderr,
                desc="simulating")
     rows, results, sim_time = [], {}, 0.0
     wall0 = time.perf_counter()
     ident = None
-    for scn, comp in runs:
-        if comp and ident is None:
-            bar.set_postfix_str("identifying the host's brake model")
-            ident = identified_host_model(scenario_params(scn))[1]
-        for est in estimators:
-            bar.set_postfix_str(f"S{scn.id} {est}{' compensated' if comp else ''}")
-            done = [0]
+    for sen in sensings:
+        tag = "" if sen.ideal else f" {sen.kind} {sen.encoder_bits} bit"
+        for scn, comp in runs:
+            if comp and ident is None:
+                bar.set_postfix_str("identifying the host's brake model")
+                ident = identified_host_model(scenario_params(scn))[1]
+            for est in estimators:
+                bar.set_postfix_str(f"S{scn.id} {est}{' compensated' if comp else ''}{tag}")
+                done = [0]
 
-            def progress(k: int, n: int, done=done) -> None:
-                bar.update(k - done[0])
-                done[0] = k
+                def progress(k: int, n: int, done=done) -> None:
+                    bar.update(k - done[0])
+                    done[0] = k
 
-            try:
-                res = run_scenario(scn, est, progress=progress, compensated=comp)
-            except WorkspaceError as err:
-                bar.close()
-                print(f"haptics report: scenario {scn.id} ({est}) failed: {err}", file=sys.stderr)
-                return 1
-            results.setdefault(scn.id, []).append(res)
-            rows.append(row_for(res))
-            sim_time += scn.duration
+                try:
+                    res = run_scenario(scn, est, progress=progress, compensated=comp, sensing=sen)
+                except WorkspaceError as err:
+                    bar.close()
+                    print(f"haptics report: scenario {scn.id} ({est}{tag}) failed: {err}", file=sys.stderr)
+                    return 1
+                results.setdefault((scn.id, sen), []).append(res)
+                rows.append(row_for(res))
+                sim_time += scn.duration
     wall_sim = time.perf_counter() - wall0
     bar.close()
     wall = wall_sim
-    print(format_table(rows))
-    print(f"\nsensing: ideal (true θ, θ̇ at 1 kHz); true force = hand force on the handle "
-          f"(profile + hand impedance); simulated {sim_time:.1f} s in {wall:.1f} s "
-          f"({sim_time / wall:.1f}× real time)")
+    for i, sen in enumerate(sensings):
+        if len(sensings) > 1:
+            print(f"{'' if i == 0 else chr(10)}sensing: {sensing_label(sen)}")
+        print(format_table([r for r in rows if (r["sensing"], r["encoder_bits"])
+                            == (sen.kind, None if sen.ideal else sen.encoder_bits)]))
+    if len(sensings) > 1:
+        print("\nmean direction error [deg] and mean magnitude error [%] per sensing, and the paper's")
+        print(format_side_by_side(rows, sensings))
+    tail = (f"true force = hand force on the handle (profile + hand impedance); simulated "
+            f"{sim_time:.1f} s in {wall:.1f} s ({sim_time / wall:.1f}× real time)")
+    if [s.kind for s in sensings] == ["ideal"]:
+        print(f"\nsensing: ideal (true θ, θ̇ at 1 kHz); {tail}")
+    else:
+        print()
+        for sen in sensings:
+            print("sensing: ideal (true θ, θ̇ at 1 kHz)" if sen.ideal else
+                  f"sensing: {sen.kind} ({sen.encoder_bits}-bit encoders, staggered sub-count offsets, "
+                  f"Kalman θ̇ with q = {sen.q_effective:g} rad²/s³; no true θ̇ on the host)")
+        print(tail)
     if ident is not None:
         print(f"host brake model (identified on the emulated brake, {ident['n']}×{ident['n']} grid): "
               f"validation RMS {ident['validation_rms_Nm'] * 1e3:.2f} mN·m "
@@ -170,7 +258,8 @@ def run(args) -> int:
         if scn.hand.stiffness or scn.hand.damping:
             print(f"S{scn.id}: hand impedance {scn.hand.stiffness:g} N/m, {scn.hand.damping:g} N·s/m "
                   "to the start point keeps the motion inside the workspace")
-    doc = {"rows": rows, "realtime_factor": sim_time / wall}
+    doc = {"rows": rows, "realtime_factor": sim_time / wall,
+           "sensing": [sensing_doc(sen) for sen in sensings]}
     if ident is not None:
         doc["hysteresis_identification"] = ident
     if args.json:
@@ -183,11 +272,13 @@ def run(args) -> int:
 
         out = Path(args.plots)
         out.mkdir(parents=True, exist_ok=True)
-        for sid, res_list in results.items():
+        for (sid, sen), res_list in results.items():
+            suffix = "" if sen.ideal else f"_{sen.kind}_{sen.encoder_bits}bit"
+            name = f"scenario_{sid}{suffix}.png"
             if res_list[0].controlled:
-                f = plot_control_run(res_list, out / f"scenario_{sid}.png")
+                f = plot_control_run(res_list, out / name)
             else:
-                f = plot_observer_run(res_list, out / f"scenario_{sid}.png")
+                f = plot_observer_run(res_list, out / name)
             print(f"wrote {f}")
         if any(s.hysteresis for s in scenarios):
             from tools.figures_hysteresis import plot_hysteresis_loop
