@@ -1,0 +1,118 @@
+"""``haptics bench loop``: the control daemon in real time against the emulator in ANOTHER process.
+
+Starts ``haptics hub`` and ``haptics sim`` (real-time clock) as subprocesses, runs the daemon
+in this process on the hub for ``--duration`` seconds (default 30) and reports the daemon's
+timing statistics (driver/timing.py)::
+
+    {"compute_us": {"p50", "p99", "max"}, "period_jitter_us": {"p50", "p99", "max"},
+     "overrun_pct": ..., "cycles": ..., + missed/stale frames, stale events, the emulator's own
+     lateness, the machine's load average before and after}
+
+Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 100 µs, overruns
+≤ 0.1 % (goals 150 µs, 50 µs, 0.01 %). The jitter is what the daemon sees: the emulator's
+wall-clock lateness plus two TCP hops through the hub plus the daemon's wake-up, so it measures
+the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds of loop (default 30)")
+    p.add_argument("--scenario", default="3", metavar="ID",
+                   help="scenario the emulator runs and the daemon renders (default 3: controller on)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="SCHED_FIFO priority for the daemon's loop, the emulator and the hub "
+                   "(default 0: off; refused -> normal priority)")
+    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the daemon's loop to CPU N")
+    p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
+
+
+def _spawn(args: list[str], rt_priority: int = 0) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def fifo() -> None:  # runs in the child before exec; a refusal leaves it at normal priority
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        except OSError:
+            pass
+
+    return subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=fifo if rt_priority else None)
+
+
+def _stop(p: subprocess.Popen, timeout: float = 10.0) -> str:
+    if p.poll() is None:
+        p.terminate()
+    try:
+        out, _ = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, _ = p.communicate()
+    return out or ""
+
+
+def run(args: argparse.Namespace) -> dict:
+    from driver.config import parse_config
+    from driver.daemon import Daemon
+    from driver.transport import open_bus
+
+    load_before = os.getloadavg()
+    hub = _spawn(["hub", "--port", "0"], args.rt_priority)
+    sim = None
+    try:
+        assert hub.stdout is not None
+        line = hub.stdout.readline()
+        m = re.search(r"127\.0\.0\.1:(\d+)", line)
+        if not m:
+            raise RuntimeError(f"hub did not start: {line!r}{_stop(hub)}")
+        port = int(m.group(1))
+        scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
+        cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
+                            "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
+                                     **({"cpu": args.cpu} if args.cpu is not None else {})}})
+        bus = open_bus(interface="socketcand", port=port)
+        daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True)  # warm-up first
+        sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
+                      "--duration", str(args.duration + 60.0), "--status-every", "1"], args.rt_priority)
+        assert sim.stdout is not None
+        for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
+            if line.startswith("t="):
+                break
+        else:
+            raise RuntimeError("the emulator exited before running")
+        summary = daemon.run(duration=args.duration)
+    finally:
+        sim_out = _stop(sim) if sim is not None else ""
+        _stop(hub)
+    done = re.search(r"late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
+    out = {
+        "compute_us": summary["compute_us"],
+        "period_jitter_us": summary["period_jitter_us"],
+        "overrun_pct": summary["overrun_pct"],
+        "cycles": summary["cycles"],
+        "duration_s": args.duration,
+        "period_us": summary["period_us"],
+        "missed_frames": summary["missed_frames"],
+        "stale_frames": summary["stale_frames"],
+        "stale_events": summary["stale_events"],
+        "timeouts": summary["timeouts"],
+        "rt": summary["rt"],
+        "scenario": args.scenario,
+        "emulator_late_over_500us": int(done.group(1)) if done else None,
+        "emulator_max_late_ms": float(done.group(2)) if done else None,
+        "loadavg_before": load_before,
+        "loadavg_after": os.getloadavg(),
+        "targets": {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1},
+    }
+    return out
