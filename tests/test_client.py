@@ -1,0 +1,187 @@
+"""Device client vs a hand-driven peer on `virtual`: heartbeats, decode, counters, zero on close."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import can
+import pytest
+
+from driver.client import DeviceClient, FirmwareError, NodeMissingError
+from driver.protocol import (
+    ENC_STATUS_OK,
+    ENC_STATUS_REBOOT,
+    NODE_BOOT,
+    NODE_OPERATIONAL,
+    BrakeStatus,
+    EncoderSample,
+    Heartbeat,
+    NodeIds,
+    Truth,
+    decode_brake_cmd,
+    encode_brake_status,
+    encode_encoder,
+    encode_heartbeat,
+    encode_truth,
+)
+from firmware_sim.encoder_node import quantise, to_wire
+
+_chan = itertools.count()
+IDS = NodeIds()
+
+
+@pytest.fixture
+def pair():
+    name = f"client-{next(_chan)}"
+    dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+    yield dev, host
+    dev.shutdown()
+    host.shutdown()
+
+
+def send(bus: can.BusABC, can_id: int, data: bytes) -> None:
+    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+
+def heartbeat(bus, can_id, state=NODE_OPERATIONAL, fw=(0, 1, 0)) -> None:
+    send(bus, can_id, encode_heartbeat(Heartbeat(state, fw, 0)))
+
+
+def encoder(bus, counts, counter, status=ENC_STATUS_OK) -> None:
+    send(bus, IDS.encoder, encode_encoder(EncoderSample(tuple(counts), counter & 0xFF, status)))
+
+
+def brake_cmds(bus: can.BusABC) -> list:
+    out = []
+    while (m := bus.recv(0.05)) is not None:
+        if m.arbitration_id == IDS.brake_cmd:
+            out.append(decode_brake_cmd(bytes(m.data)))
+    return out
+
+
+def test_heartbeat_timeout_names_the_missing_node(pair) -> None:
+    dev, host = pair
+    heartbeat(dev, IDS.heartbeat_encoder)
+    client = DeviceClient(host)
+    t0 = time.monotonic()
+    with pytest.raises(NodeMissingError) as e:
+        client.wait_for_nodes(timeout=0.3)
+    assert 0.25 < time.monotonic() - t0 < 3.0
+    msg = str(e.value)
+    assert "brake node" in msg and "0x109" in msg and "0.3 s" in msg
+    assert "encoder node (0x108): OPERATIONAL, firmware 0.1.0" in msg  # what was heard
+    heartbeat(dev, IDS.heartbeat_brake)
+    nodes = client.wait_for_nodes(timeout=1.0)
+    assert nodes["brake"].seen and nodes["brake"].fw == (0, 1, 0)
+
+
+def test_nothing_heard_names_the_first_node_and_the_node_base(pair) -> None:
+    _, host = pair
+    with pytest.raises(NodeMissingError, match=r"encoder node \(CAN ID 0x118\).*node base 0x110"):
+        DeviceClient(host, NodeIds(0x110)).wait_for_nodes(timeout=0.1)
+
+
+@pytest.mark.parametrize("fw", [(1, 0, 0), (0, 0, 9)])
+def test_incompatible_firmware_is_refused(pair, fw) -> None:
+    dev, host = pair
+    heartbeat(dev, IDS.heartbeat_brake, fw=fw)
+    with pytest.raises(FirmwareError, match=r"brake node .*firmware " + r"\.".join(map(str, fw))):
+        DeviceClient(host, firmware=(0, 1, 0)).wait_for_nodes(timeout=1.0)
+
+
+def test_encoder_decode_is_the_offline_host_decode(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host, encoder_bits=14)
+    theta = (0.3, -1.234, 2.9)
+    lsb = 2 * math.pi / (1 << 14)
+    encoder(dev, [to_wire(quantise(t, 14), 14) for t in theta], 0)
+    assert client.wait_encoder(1.0)
+    # independent: the quantiser floors, the host adds half a count -> within half an LSB
+    for got, true in zip(client.theta, theta, strict=True):
+        assert abs(got - true) <= lsb / 2 + 1e-12
+    assert client.k == 0 and client.step == 0
+
+
+def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    seq = [250, 251, 251, 253, 252, 254, 255, 0, 2]  # a duplicate, one lost, one late, the wrap
+    for c in seq:
+        encoder(dev, (0, 0, 0), c)
+    fresh = []
+    while client.wait_encoder(0.1):
+        fresh.append((client.counter, client.k, client.step))
+    assert fresh == [(250, 0, 0), (251, 1, 1), (253, 3, 2), (254, 4, 1), (255, 5, 1), (0, 6, 1), (2, 8, 2)]
+    assert client.stale_frames == 2  # the repeated 251 and the late 252
+
+
+def test_reboot_is_noticed_and_resynchronises(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    heartbeat(dev, IDS.heartbeat_encoder)
+    for c in range(40, 45):
+        encoder(dev, (0, 0, 0), c)
+    heartbeat(dev, IDS.heartbeat_encoder, NODE_BOOT)  # the node restarts: BOOT, counter from 0
+    encoder(dev, (0, 0, 0), 0, ENC_STATUS_REBOOT)
+    encoder(dev, (0, 0, 0), 1, ENC_STATUS_REBOOT)
+    steps = []
+    while client.wait_encoder(0.1):
+        steps.append(client.step)
+    assert steps == [0, 1, 1, 1, 1, 0, 1]  # 0: a new start, the state must be re-initialised
+    assert client.reboots == 1 and client.resyncs == 1
+
+
+def test_status_and_truth_frames_are_tracked(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    seen = []
+    client.on_truth = lambda f, c: seen.append((f, c))
+    send(dev, IDS.brake_status, encode_brake_status(BrakeStatus((0.1, 0.2, 0.0), 1, 1)))
+    send(dev, IDS.truth, encode_truth(Truth((1.5, -2.0, 0.25), 7)))
+    send(dev, IDS.encoder, b"\x00" * 5)  # a bad DLC is counted, not used
+    for _ in range(3):
+        client.poll(1.0)
+    assert client.frames_rx == 3
+    st = client.brake_status
+    assert st.currents == pytest.approx((0.1, 0.2, 0.0)) and st.watchdog == 1
+    assert seen == [((1.5, -2.0, 0.25), 7)] and client.bad_frames == 1
+
+
+def test_commands_carry_counter_and_checksum_and_bad_currents_become_zero(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    for i in range(300):
+        client.send_brake((0.001 * (i % 100), 0.2, 0.0))
+    client.send_brake((float("nan"), 0.1, 0.1))
+    client.send_brake((-0.5, 0.1, 0.1))
+    got = brake_cmds(dev)  # decode_brake_cmd checks the CRC
+    assert [c.counter for c in got] == [i & 0xFF for i in range(302)]
+    assert got[5].currents == pytest.approx((0.005, 0.2, 0.0))
+    assert got[-1].currents == (0.0, 0.0, 0.0) and got[-2].currents == (0.0, 0.0, 0.0)
+    assert client.bad_commands == 2
+
+
+def test_close_always_leaves_the_brakes_at_zero_current(pair) -> None:
+    dev, host = pair
+    with pytest.raises(RuntimeError, match="boom"), DeviceClient(host) as client:
+        client.send_brake((0.4, 0.4, 0.4))
+        raise RuntimeError("boom")
+    got = brake_cmds(dev)
+    assert got[0].currents == pytest.approx((0.4, 0.4, 0.4))
+    assert len(got) == 1 + client.zero_repeats and all(c.currents == (0.0, 0.0, 0.0) for c in got[1:])
+    assert client.closed
+    client.close()  # idempotent: nothing more sent
+    assert brake_cmds(dev) == []
+
+
+def test_close_shuts_down_an_owned_bus() -> None:
+    name = f"client-{next(_chan)}"
+    peer = can.Bus(interface="virtual", channel=name)
+    bus = can.Bus(interface="virtual", channel=name)
+    DeviceClient(bus, owns_bus=True).close()
+    assert all(c.currents == (0.0, 0.0, 0.0) for c in brake_cmds(peer))
+    with pytest.raises(can.CanOperationError):
+        bus.send(can.Message(arbitration_id=1, is_extended_id=False))
+    peer.shutdown()
