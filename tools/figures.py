@@ -15,6 +15,14 @@ from estimator.metrics import direction_error_deg, magnitude_error_pct  # noqa: 
 COLORS = {"ndo": "tab:orange", "ndo_best": "tab:green", "momentum": "tab:blue"}
 
 
+def sensing_label(res) -> str:
+    """'ideal sensing' or e.g. '14-bit encoders + Kalman', from a run's sensing config."""
+    sensing = getattr(res, "sensing", None)
+    if sensing is None or sensing.ideal:
+        return "ideal sensing"
+    return f"{sensing.encoder_bits}-bit encoders, {sensing.kind}"
+
+
 def plot_observer_run(results: list, path: str | Path) -> Path:
     """One PNG: (a–c) F_x,y,z, (d) direction error, (e–g) τ_1,2,3, (h) magnitude error."""
     path = Path(path)
@@ -53,7 +61,7 @@ def plot_observer_run(results: list, path: str | Path) -> Path:
         a.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=8, ncol=4, loc="upper right")
     scn = r0.scenario
-    fig.suptitle(f"Scenario {scn.id}: {scn.name} (ideal sensing, 1 kHz)", fontsize=11)
+    fig.suptitle(f"Scenario {scn.id}: {scn.name} ({sensing_label(r0)}, 1 kHz)", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -127,7 +135,7 @@ def plot_control_run(results: list, path: str | Path) -> Path:
     ax[3, 0].legend(fontsize=7, ncol=2, loc="upper right")
     ax[3, 2].legend(fontsize=7, loc="upper right")
     scn = r0.scenario
-    fig.suptitle(f"Scenario {scn.id}: {scn.name} (ideal sensing, 1 kHz)", fontsize=11)
+    fig.suptitle(f"Scenario {scn.id}: {scn.name} ({sensing_label(r0)}, 1 kHz)", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
