@@ -180,6 +180,7 @@ class Daemon:
                 self.say(f"daemon: warning: {w}")
             try:
                 self._loop(n_cycles, duration)
+                self._drain_tail()
             finally:
                 rt.restore(self.rt_state)
         finally:
@@ -277,6 +278,14 @@ class Daemon:
                 client.raise_missing(("brake",), cfg.heartbeat_timeout)
             if end is not None and pc() >= end:
                 break
+
+    def _drain_tail(self, max_frames: int = 50) -> None:
+        """Frames already received after the last cycle (its TRUTH frame) still reach the telemetry."""
+        for _ in range(max_frames):
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                return
+            self.client.handle(msg)
 
     # ------------------------------------------------------------------ events (rare; may print)
     def _enter_stale(self, gap_ns: int, got_any: bool) -> None:
