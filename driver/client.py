@@ -19,7 +19,8 @@
 * BRAKE_STATUS (:attr:`brake_status`) and TRUTH frames (simulator only: :attr:`truth`, and the
   :attr:`on_truth` callback with (force, counter)) are tracked.
 * A context manager; :meth:`close` ALWAYS sends zero-current commands first (``zero_repeats``
-  of them), then shuts the bus down if the client owns it.
+  of them), keeps reading for ``linger`` s (so a TCP transport delivers them), then shuts the
+  bus down if the client owns it.
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ class DeviceClient:
 
     def __init__(self, bus: can.BusABC, ids: NodeIds | None = None, *, encoder_bits: int = 14,
                  firmware: Iterable[int] = (0, 1, 0), zero_repeats: int = 3, owns_bus: bool = False,
-                 period: float = 1e-3) -> None:
+                 period: float = 1e-3, linger: float = 0.05) -> None:
         if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 1 <= encoder_bits <= 16:
             raise ValueError(f"encoder resolution must be 1..16 bits/rev (the wire's), got {encoder_bits!r}")
         self.encoder_bits = encoder_bits
@@ -98,6 +99,7 @@ class DeviceClient:
         if len(self.firmware) != 3:
             raise ValueError(f"firmware version must be (major, minor, patch), got {firmware!r}")
         self.zero_repeats = max(1, int(zero_repeats))
+        self.linger = max(0.0, float(linger))
         self.owns_bus = owns_bus
         self.nodes = {"encoder": NodeInfo("encoder", ids.heartbeat_encoder),
                       "brake": NodeInfo("brake", ids.heartbeat_brake)}
@@ -298,12 +300,21 @@ class DeviceClient:
 
     # ------------------------------------------------------------------ life cycle
     def close(self) -> None:
-        """Brakes to zero current (always), then shut the bus down if this client owns it."""
+        """Brakes to zero current (always), then shut the bus down if this client owns it.
+
+        After the zero commands the client keeps reading for ``linger`` s before the shutdown:
+        closing a TCP socket (socketcand) with unread frames in it sends a RST, which can make the
+        hub drop the zero commands still in its receive queue."""
         if self.closed:
             return
         self.closed = True
         try:
             self.zero_brakes(self.zero_repeats)
+            end = time.monotonic() + self.linger
+            while (left := end - time.monotonic()) > 0:
+                msg = self.bus.recv(left)
+                if msg is not None:
+                    self.handle(msg)
         finally:
             if self.owns_bus:
                 self.bus.shutdown()

@@ -1,0 +1,93 @@
+"""`haptics daemon` as a subprocess: SIGTERM/SIGINT → exit 0, zero current on the bus, files complete."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from driver.hub import Hub
+from driver.protocol import NodeIds, decode_brake_cmd
+from driver.telemetry import load
+from driver.transport import open_bus
+from firmware_sim.emulator import Emulator
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+IDS = NodeIds()
+
+
+class Lines(threading.Thread):
+    """Collects a subprocess's stdout lines without blocking the test."""
+
+    def __init__(self, stream) -> None:
+        super().__init__(daemon=True)
+        self.stream, self.lines = stream, []
+
+    def run(self) -> None:
+        for line in self.stream:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, text: str, count: int = 1, timeout: float = 30.0) -> None:
+        end = time.monotonic() + timeout
+        while sum(text in x for x in self.lines) < count:
+            if time.monotonic() > end:
+                raise AssertionError(f"no {count}× {text!r} within {timeout} s:\n" + "\n".join(self.lines))
+            time.sleep(0.02)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) -> None:
+    cfg = tmp_path / "d.toml"
+    cfg.write_text('[scene]\ntype = "profile"\nscenario = 3\n[loop]\nstatus_every = 0.3\nstale_limit = 0.2\n')
+    tel, log, stats = tmp_path / "tel.npz", tmp_path / "bus.blf", tmp_path / "stats.json"
+    hub = Hub(port=0).start()
+    dev_bus = open_bus(interface="socketcand", port=hub.port)
+    emu = Emulator(dev_bus, 3, clock="realtime", truth_frames=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "daemon", "--port", str(hub.port), "--config", str(cfg),
+         "--telemetry", str(tel), "--log-can", str(log), "--stats-json", str(stats)],
+        cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Lines(proc.stdout)
+    out.start()
+    try:
+        out.wait_for("haptics daemon: socketcand")  # connected, warmed up
+        emu.start()
+        out.wait_for(" running ", count=2)  # two status lines while controlling
+        proc.send_signal(sig)
+        rc = proc.wait(timeout=30)
+        out.join(5)
+        time.sleep(0.05)  # the last frames through the hub
+        emu.stop()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        emu.stop()
+        dev_bus.shutdown()
+        hub.stop()
+    text = "\n".join(out.lines)
+    assert rc == 0, text
+    assert "brakes at zero current" in text and "compute [µs]" in text  # the full table at exit
+    # the brake node's last accepted command is zero current (sent after the signal)
+    assert emu.brake.setpoint == (0.0, 0.0, 0.0), (emu.brake.counters(), emu.stats(), text)
+    summary = json.loads(stats.read_text())
+    data = load(tel)
+    assert summary["cycles"] > 300 and len(data["t"]) == summary["cycles"] == summary["telemetry_rows"]
+    assert not np.isnan(data["F_hat"]).any()
+    np.testing.assert_array_equal(np.diff(data["k"]) >= 1, True)
+    # the CAN log is complete: closed properly, and it holds the final zero commands
+    frames = list(can.LogReader(str(log)))
+    cmds = [decode_brake_cmd(bytes(m.data)) for m in frames if m.arbitration_id == IDS.brake_cmd]
+    assert len(cmds) >= summary["cycles"]
+    assert all(c.currents == (0.0, 0.0, 0.0) for c in cmds[-3:])
+    assert any(max(c.currents) > 0 for c in cmds)  # it did control before
+    assert sum(m.arbitration_id == IDS.encoder for m in frames) >= summary["cycles"]
