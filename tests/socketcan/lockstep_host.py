@@ -1,0 +1,81 @@
+"""A minimal host for lockstep runs on a real bus, driven from the test's own thread.
+
+Per sample k: wait (blocking receive) for the device's ENCODER frame with counter k, optionally answer
+with one BRAKE_CMD, then let the emulator compute sample k (``run_for(1)``). The emulator's lockstep
+clock waits for that command — it is already on the bus — so the run is exact to the sample; when the
+host stays silent the clock's timeout is set to 0 (no frame is coming, nothing to wait for).
+Nothing here depends on wall-clock rates, so the ~11x slower emulated guest gives the same result.
+"""
+
+from __future__ import annotations
+
+import can
+
+from driver.protocol import BrakeCommand, NodeIds, decode_encoder, encode_brake_cmd
+from firmware_sim.emulator import Emulator
+
+ANSWER_TIMEOUT = 30.0  # s; generous: inside the emulated guest everything is slow
+Vec3 = tuple[float, float, float]
+
+
+class RecordingBus:
+    """Wraps the emulator's bus and keeps every frame it sent (ID, payload), in order."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.sent: list[tuple[int, bytes]] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        self.sent.append((msg.arbitration_id, bytes(msg.data)))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.bus.recv(timeout)
+
+
+class LockstepHost:
+    """The host side; ``frames`` holds ``(tick, msg)`` for every device frame received, where ``tick``
+    is the device sample whose computation sent it (frames after ENCODER k and up to ENCODER k+1 come
+    from tick k, because one socket's frames arrive in order)."""
+
+    def __init__(self, emu: Emulator, bus: can.BusABC, ids: NodeIds) -> None:
+        self.emu, self.bus, self.ids = emu, bus, ids
+        self.frames: list[tuple[int, can.Message]] = []
+        self.sent: list[BrakeCommand] = []
+        self.encoder: list = []  # EncoderSample per sample
+        self._counter = 0
+        self._tick = -1  # sample whose frames are arriving now (-1: boot, before ENCODER 0)
+        emu.begin()
+
+    def wait_encoder(self, k: int) -> None:
+        """Receive until ENCODER of sample k (its counter k mod 256) has arrived."""
+        while True:
+            msg = self.bus.recv(ANSWER_TIMEOUT)
+            if msg is None:
+                raise AssertionError(f"no ENCODER frame for sample {k} within {ANSWER_TIMEOUT} s")
+            if msg.arbitration_id == self.ids.encoder:
+                s = decode_encoder(bytes(msg.data))
+                assert s.counter == k & 0xFF, f"ENCODER counter {s.counter}, expected sample {k}"
+                self.encoder.append(s)
+                self._tick = k
+                self.frames.append((k, msg))
+                return
+            self.frames.append((self._tick, msg))
+
+    def step(self, k: int, currents: Vec3 | None) -> None:
+        """One lockstep sample: ENCODER k in, the answer (None: stay silent) out, the device computes k."""
+        self.wait_encoder(k)
+        if currents is None:
+            self.emu.clock.timeout = 0.0
+        else:
+            cmd = BrakeCommand(currents, self._counter)
+            self._counter = (self._counter + 1) & 0xFF
+            self.bus.send(can.Message(arbitration_id=self.ids.brake_cmd, is_extended_id=False,
+                                      data=encode_brake_cmd(cmd)))
+            self.sent.append(cmd)
+            self.emu.clock.timeout = ANSWER_TIMEOUT
+        self.emu.run_for(1)
+
+    def finish(self, n: int) -> None:
+        """After ``n`` steps: collect the frames of the last tick (up to ENCODER n)."""
+        self.wait_encoder(n)
