@@ -24,10 +24,10 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from lockstep_host import LockstepHost, RecordingBus
 
 from driver.protocol import DBC_PATH, NodeIds
 from firmware_sim.emulator import Emulator
+from socketcan.lockstep_host import LockstepHost, RecordingBus
 
 pytestmark = pytest.mark.socketcan
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lockstep_host import LockstepHost
 
 from driver.protocol import (
     FAULT_WATCHDOG,
@@ -24,6 +23,7 @@ from driver.protocol import (
     decode_heartbeat,
 )
 from firmware_sim.emulator import Emulator
+from socketcan.lockstep_host import LockstepHost
 
 pytestmark = pytest.mark.socketcan
 
