@@ -119,7 +119,7 @@ class DeviceClient:
         self.on_truth: Callable[[Vec3, int], None] | None = None
         # counters
         self.frames_rx = self.encoder_frames = self.stale_frames = self.bad_frames = 0
-        self.truth_frames = self.reboots = self.resyncs = 0
+        self.truth_frames = self.reboots = self.resyncs = self.superseded = 0
         self.commands_sent = self.bad_commands = self.send_errors = 0
         # hot path: one reusable message, the IDs as locals
         self._cmd = can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False, data=bytearray(8))
@@ -224,9 +224,14 @@ class DeviceClient:
         msg = self.bus.recv(timeout=timeout)
         return False if msg is None else self.handle(msg)
 
-    def wait_encoder(self, timeout: float) -> bool:
-        """Process frames until a fresh encoder sample arrives (True) or ``timeout`` s pass (False)."""
+    def wait_encoder(self, timeout: float, latest: bool = True) -> bool:
+        """Process frames until a fresh encoder sample arrives (True) or ``timeout`` s pass (False).
+
+        ``latest``: then also take every frame already waiting, so a backlog (the host fell
+        behind) collapses to its newest sample — acting on old samples would send commands for
+        the past. The older samples count as ``superseded`` (and, by the counter, as missed)."""
         recv, handle, pc = self.bus.recv, self.handle, time.perf_counter
+        k0 = self.k
         end = pc() + timeout
         left = timeout
         while True:
@@ -234,10 +239,20 @@ class DeviceClient:
             if msg is None:
                 return False
             if handle(msg):
-                return True
+                break
             left = end - pc()
             if left <= 0.0:
                 return False
+        if latest:
+            n, resync = 0, self.step == 0
+            while (msg := recv(0.0)) is not None:
+                if handle(msg):
+                    n += 1
+                    resync |= self.step == 0
+            if n:
+                self.superseded += n
+                self.step = 0 if resync else self.k - k0  # the advance over the whole backlog
+        return True
 
     def wait_for_nodes(self, timeout: float = 2.0, nodes: Iterable[str] = NODES) -> dict[str, NodeInfo]:
         """Block until every named node's heartbeat was heard (firmware checked on each)."""
@@ -329,5 +344,6 @@ class DeviceClient:
         return {"frames_rx": self.frames_rx, "encoder_frames": self.encoder_frames,
                 "stale_frames": self.stale_frames, "bad_frames": self.bad_frames,
                 "truth_frames": self.truth_frames, "reboots": self.reboots, "resyncs": self.resyncs,
+                "superseded": self.superseded,
                 "commands_sent": self.commands_sent, "bad_commands": self.bad_commands,
                 "send_errors": self.send_errors}

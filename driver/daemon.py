@@ -121,6 +121,7 @@ class Daemon:
         self.rt_state: rt.RtState | None = None
         self._col_truth = offsets()["F_true"]
         self._row_counter = -1  # encoder counter of the newest telemetry row
+        self._truth: tuple | None = None  # (counter, force) of a TRUTH frame ahead of its row
         self._row = -1
         self._t0 = 0.0
         self._snap = self.timing.snapshot()
@@ -251,7 +252,7 @@ class Daemon:
                 self._row = write(
                     meas.t, client.k, client.counter, flags, th[0], th[1], th[2], qd[0], qd[1], qd[2],
                     x[0], x[1], x[2], fh[0], fh[1], fh[2], fd[0], fd[1], fd[2], tau[0], tau[1], tau[2],
-                    cur[0], cur[1], cur[2], np.nan, np.nan, np.nan, c * 1e-3,
+                    cur[0], cur[1], cur[2], *self._truth_row(client.counter), c * 1e-3,
                     (arrival - prev_arrival) * 1e-3 if stepped == 1 else np.nan)
                 prev_arrival = arrival
                 self._row_counter = client.counter
@@ -310,8 +311,15 @@ class Daemon:
                       self.step_errors, type(err).__name__, err, exc_info=self.step_errors == 1)
 
     def _on_truth(self, force, counter: int) -> None:
+        """TRUTH of a sample: patch its row if written, else keep it for the row being computed."""
         if counter == self._row_counter and self._row >= 0:
             self.ring.patch(self._row, self._col_truth, force[0], force[1], force[2])
+        else:
+            self._truth = (counter, force)
+
+    def _truth_row(self, counter: int):
+        t = self._truth
+        return t[1] if t is not None and t[0] == counter else _NAN3
 
     # ------------------------------------------------------------------ status
     def _status_tick(self) -> None:

@@ -111,10 +111,24 @@ def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
     for c in seq:
         encoder(dev, (0, 0, 0), c)
     fresh = []
-    while client.wait_encoder(0.1):
+    while client.wait_encoder(0.1, latest=False):
         fresh.append((client.counter, client.k, client.step))
     assert fresh == [(250, 0, 0), (251, 1, 1), (253, 3, 2), (254, 4, 1), (255, 5, 1), (0, 6, 1), (2, 8, 2)]
     assert client.stale_frames == 2  # the repeated 251 and the late 252
+
+
+def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    encoder(dev, (0, 0, 0), 10)
+    assert client.wait_encoder(1.0) and (client.k, client.step) == (0, 0)
+    for c in range(11, 16):  # the host fell behind: five samples queued
+        encoder(dev, (4 * c, 0, 0), c)
+    time.sleep(0.01)
+    assert client.wait_encoder(1.0)
+    assert client.counter == 15 and client.k == 5 and client.step == 5 and client.superseded == 4
+    assert client.theta[0] == pytest.approx((60 + 2) * 2 * math.pi / 65536)  # the newest angle
+    assert not client.wait_encoder(0.05)
 
 
 def test_reboot_is_noticed_and_resynchronises(pair) -> None:
@@ -127,7 +141,7 @@ def test_reboot_is_noticed_and_resynchronises(pair) -> None:
     encoder(dev, (0, 0, 0), 0, ENC_STATUS_REBOOT)
     encoder(dev, (0, 0, 0), 1, ENC_STATUS_REBOOT)
     steps = []
-    while client.wait_encoder(0.1):
+    while client.wait_encoder(0.1, latest=False):
         steps.append(client.step)
     assert steps == [0, 1, 1, 1, 1, 0, 1]  # 0: a new start, the state must be re-initialised
     assert client.reboots == 1 and client.resyncs == 1

@@ -68,7 +68,10 @@ def run(args: argparse.Namespace) -> dict:
     from driver.transport import open_bus
 
     load_before = os.getloadavg()
-    hub = _spawn(["hub", "--port", "0"], args.rt_priority)
+    prio = args.rt_priority
+    # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
+    # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
+    hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0)
     sim = None
     try:
         assert hub.stdout is not None
@@ -84,7 +87,8 @@ def run(args: argparse.Namespace) -> dict:
         bus = open_bus(interface="socketcand", port=port)
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True)  # warm-up first
         sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
-                      "--duration", str(args.duration + 60.0), "--status-every", "1"], args.rt_priority)
+                      "--duration", str(args.duration + 60.0), "--status-every", "1"],
+                     max(prio - 1, 1) if prio else 0)
         assert sim.stdout is not None
         for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
             if line.startswith("t="):
