@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "decode": "tools.decode",
     "sim": "firmware_sim.cli_sim",
     "daemon": "tools.cli_daemon",
+    "demo": "tools.demo",
 }
 
 

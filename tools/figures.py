@@ -140,3 +140,34 @@ def plot_control_run(results: list, path: str | Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def plot_bus_run(t, F_true, F_hat, F_d, scn, estimator: str, path: str | Path) -> Path:
+    """A run through the bus (daemon telemetry): force components true vs estimated, desired
+    force, direction and magnitude error."""
+    path = Path(path)
+    fig, ax = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
+    for i, name in enumerate("xyz"):
+        ax[i].plot(t, F_true[:, i], "k", lw=1.5, label="true (TRUTH frame)")
+        ax[i].plot(t, F_hat[:, i], color=COLORS.get(estimator), lw=0.9, label=f"{estimator} estimate")
+        if np.any(F_d[:, i]):
+            ax[i].plot(t, F_d[:, i], color="0.6", ls="--", lw=1.0, label="desired")
+        ax[i].set_ylabel(f"$F_{name}$ [N]")
+    d = direction_error_deg(F_true, F_hat)
+    m = magnitude_error_pct(F_true, F_hat)
+    ax[3].plot(t, d, color=COLORS.get(estimator), lw=0.8)
+    ax[3].set_ylabel("direction error [deg]")
+    ax[3].set_ylim(0, max(1.0, 1.5 * float(np.nanpercentile(d, 95))))
+    ax[4].plot(t, m, color=COLORS.get(estimator), lw=0.8)
+    ax[4].set_ylabel("magnitude error [%]")
+    ax[4].set_ylim(0, max(1.0, 1.5 * float(np.nanpercentile(m, 95))))
+    ax[4].set_xlabel("device time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"Scenario {scn.id} through the bus: {scn.name}\n(14-bit encoders + Kalman, daemon + "
+                 "emulator in lockstep)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
