@@ -185,3 +185,22 @@ def test_idle_collect_runs_only_past_the_threshold() -> None:
     junk = [[] for _ in range(2000)]  # tracked containers raise the gen-0 count
     assert rt.idle_collect(threshold=100)
     del junk
+
+
+def test_cli_without_a_device_names_the_node_exits_1_and_logs_the_zero_commands(tmp_path, capsys) -> None:
+    from tools.cli import main
+
+    cfg = tmp_path / "d.toml"
+    cfg.write_text("[device]\nheartbeat_timeout = 0.2\n[velocity]\nfilter = \"difference\"\n")
+    log = tmp_path / "bus.log"
+    chan = f"cli-{next(_chan)}"
+    rc = main(["daemon", "--interface", "virtual", "--channel", chan, "--config", str(cfg),
+               "--log-can", str(log)])
+    cap = capsys.readouterr()
+    assert rc == 1
+    assert "no heartbeat from the encoder node (CAN ID 0x108) within 0.2 s" in cap.err
+    assert "brakes at zero current" in cap.out
+    # the in-process recorder (virtual bus) saw the shutdown's zero commands and closed the file
+    frames = list(can.LogReader(str(log)))
+    cmds = [decode_brake_cmd(bytes(m.data)) for m in frames if m.arbitration_id == IDS.brake_cmd]
+    assert len(cmds) == 3 and all(c.currents == (0.0, 0.0, 0.0) for c in cmds)

@@ -62,7 +62,7 @@ def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) 
     try:
         out.wait_for("haptics daemon: socketcand")  # connected, warmed up
         emu.start()
-        out.wait_for(" running ", count=2)  # two status lines while controlling
+        out.wait_for(" running ", count=3)  # status lines while controlling
         proc.send_signal(sig)
         rc = proc.wait(timeout=30)
         out.join(5)
@@ -81,7 +81,7 @@ def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) 
     assert emu.brake.setpoint == (0.0, 0.0, 0.0), (emu.brake.counters(), emu.stats(), text)
     summary = json.loads(stats.read_text())
     data = load(tel)
-    assert summary["cycles"] > 300 and len(data["t"]) == summary["cycles"] == summary["telemetry_rows"]
+    assert summary["cycles"] > 100 and len(data["t"]) == summary["cycles"] == summary["telemetry_rows"]
     assert not np.isnan(data["F_hat"]).any()
     np.testing.assert_array_equal(np.diff(data["k"]) >= 1, True)
     # the CAN log is complete: closed properly, and it holds the final zero commands

@@ -35,6 +35,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    "(default 0: off; refused -> normal priority)")
     p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the daemon's loop to CPU N")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
+    p.add_argument("--log-can", metavar="FILE",
+                   help="also record the bus in the daemon's process, as `haptics daemon --log-can` does")
 
 
 def _spawn(args: list[str], rt_priority: int = 0) -> subprocess.Popen:
@@ -85,7 +87,13 @@ def run(args: argparse.Namespace) -> dict:
                             "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
                                      **({"cpu": args.cpu} if args.cpu is not None else {})}})
         bus = open_bus(interface="socketcand", port=port)
-        daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True)  # warm-up first
+        recorders = []
+        if args.log_can:
+            from tools.cli_daemon import CanRecorder
+
+            recorders.append(CanRecorder(open_bus(interface="socketcand", port=port), args.log_can))
+        daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True,
+                        recorders=recorders)  # warms up here, before the device starts
         sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
                       "--duration", str(args.duration + 60.0), "--status-every", "1"],
                      max(prio - 1, 1) if prio else 0)
@@ -113,6 +121,7 @@ def run(args: argparse.Namespace) -> dict:
         "timeouts": summary["timeouts"],
         "rt": summary["rt"],
         "scenario": args.scenario,
+        "log_can": bool(args.log_can),
         "emulator_late_over_500us": int(done.group(1)) if done else None,
         "emulator_max_late_ms": float(done.group(2)) if done else None,
         "loadavg_before": load_before,

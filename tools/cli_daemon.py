@@ -7,7 +7,9 @@ Examples::
     haptics daemon --config driver/example_daemon.toml --telemetry run.npz --log-can run.blf
 
 One ControlStep per encoder frame; a status line every ``loop.status_every`` seconds and the full
-timing table at exit. SIGINT/SIGTERM: brakes to zero, telemetry and CAN log flushed, exit 0.
+timing table at exit. ``--log-can`` records the bus with ``haptics log`` in a child process (in
+this process only for ``virtual``), so log writing never competes with the loop for the GIL.
+SIGINT/SIGTERM: brakes to zero, telemetry and CAN log flushed, exit 0.
 Exit 2 for a bad config (one line naming the key) or a bus that cannot be opened, 1 if the device
 does not answer (the message names the missing node) or the loop failed.
 """
@@ -16,7 +18,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import signal
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -28,7 +33,8 @@ _NO_SECOND_CONNECTION = ("slcan", "serial")
 
 
 class CanRecorder:
-    """``--log-can``: python-can's Logger fed by a Notifier on a second connection to the bus.
+    """``--log-can`` in-process (the ``virtual`` bus, which only this process can see): python-can's
+    Logger fed by a Notifier on a second connection to the bus.
 
     A second connection sees the bus as any other node does: the device's frames and the daemon's
     own commands, in bus order. The writer is ``haptics log``'s (tools/canlog.py). On stop it keeps
@@ -60,6 +66,61 @@ class CanRecorder:
                 self.writer.stop()
         finally:
             self.bus.shutdown()
+
+
+class LogProcess:
+    """``--log-can`` on a bus other processes can join: ``haptics log`` in a child process.
+
+    Writing a log is CPU work in Python for every frame (~3 frames/ms here); in the daemon's
+    process it would compete with the loop for the GIL (measured: compute p99 up to 2.5× worse,
+    ecosystem-notes §6), so it runs beside it. The child gets the same bus options; stop() sends
+    it SIGTERM, and it drains, flushes and closes the file as ``haptics log`` always does.
+    """
+
+    def __init__(self, bus_args: list[str], path: str | Path, timeout: float = 30.0) -> None:
+        self.cmd = [sys.executable, "-m", "tools.cli", "log", str(path), *bus_args]
+        self.path = Path(path)
+        self.timeout = timeout
+        self.proc: subprocess.Popen | None = None
+        self.output = ""
+        self.count: int | None = None
+
+    def start(self) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, env=env)
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline()  # "recording ..." once its bus is open
+        if "recording" not in first:
+            rest = self.proc.communicate(timeout=self.timeout)[0]
+            raise RuntimeError(f"--log-can: the recorder did not start: {first}{rest}".strip())
+        time.sleep(0.25)  # the hub holds a joining client's frames for 0.2 s: let them start flowing
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.output = self.proc.communicate(timeout=self.timeout)[0] or ""
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.output = self.proc.communicate()[0] or ""
+        m = re.search(r"(\d+) frames written", self.output)
+        self.count = int(m.group(1)) if m else None
+        if self.proc.returncode != 0:
+            raise RuntimeError(f"--log-can: the recorder failed (exit {self.proc.returncode}): "
+                               f"{self.output.strip()}")
+
+
+def _bus_argv(args: argparse.Namespace) -> list[str]:
+    """The bus options of this command line, for a child process."""
+    out = []
+    for key in ("interface", "channel", "bitrate", "host", "port"):
+        v = getattr(args, key, None)
+        if v is not None:
+            out += [f"--{key}", str(v)]
+    return out
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -124,15 +185,23 @@ def run(args: argparse.Namespace) -> int:
     recorders = []
     try:
         if args.log_can:
-            if bus_config(args).get("interface") in _NO_SECOND_CONNECTION:
+            from tools.canlog import _writer
+
+            _writer(Path(args.log_can), 0).stop()  # a bad suffix fails here, with canlog's message
+            iface = bus_config(args).get("interface")
+            if iface in _NO_SECOND_CONNECTION:
                 raise BusOpenError("--log-can needs a bus a second program can join (the hub, socketcan); "
                                    "this interface is point to point")
-            recorders.append(CanRecorder(open_bus(args), args.log_can))
+            if iface == "virtual":  # in-process only: the recorder must live in this process
+                recorders.append(CanRecorder(open_bus(args), args.log_can))
+            else:
+                recorders.append(LogProcess(_bus_argv(args), args.log_can))
         status = None if args.quiet else (lambda line: print(line, flush=True))
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True)
     except (BusOpenError, ConfigError, ValueError, OSError) as e:
         for r in recorders:
-            r.stop()
+            if isinstance(r, CanRecorder):
+                r.stop()
         bus.shutdown()
         print(f"haptics daemon: {e}", file=err)
         return 2
@@ -164,7 +233,9 @@ def run(args: argparse.Namespace) -> int:
     if args.telemetry:
         print(f"haptics daemon: telemetry {daemon.writer.rows_written} rows -> {args.telemetry}", flush=True)
     if args.log_can and recorders:
-        print(f"haptics daemon: CAN log {recorders[0].counter.count} frames -> {args.log_can}", flush=True)
+        r = recorders[0]
+        n = r.counter.count if isinstance(r, CanRecorder) else r.count
+        print(f"haptics daemon: CAN log {n} frames -> {args.log_can}", flush=True)
     if args.stats_json:
         Path(args.stats_json).write_text(json.dumps(daemon.summary, indent=2, default=str) + "\n")
     if daemon.writer.error is not None:
