@@ -36,7 +36,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the daemon's loop to CPU N")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
-                   help="also record the bus in the daemon's process, as `haptics daemon --log-can` does")
+                   help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
 
 
 def _spawn(args: list[str], rt_priority: int = 0) -> subprocess.Popen:
@@ -88,10 +88,10 @@ def run(args: argparse.Namespace) -> dict:
                                      **({"cpu": args.cpu} if args.cpu is not None else {})}})
         bus = open_bus(interface="socketcand", port=port)
         recorders = []
-        if args.log_can:
-            from tools.cli_daemon import CanRecorder
+        if args.log_can:  # as `haptics daemon --log-can` does it on the hub: a child process
+            from tools.cli_daemon import LogProcess
 
-            recorders.append(CanRecorder(open_bus(interface="socketcand", port=port), args.log_can))
+            recorders.append(LogProcess(["--interface", "socketcand", "--port", str(port)], args.log_can))
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True,
                         recorders=recorders)  # warms up here, before the device starts
         sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
