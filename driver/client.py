@@ -12,7 +12,8 @@
   :attr:`arrival_ns` (``perf_counter_ns`` when it was received). Frames with an old or repeated
   counter are discarded and counted (``stale_frames``). An encoder node reboot (its frames flagged
   ENC_STATUS_REBOOT again, the counter restarting) is a resync, as is a BOOT heartbeat from a node
-  that had been up (``reboots`` counts both nodes).
+  that had been up (``reboots`` counts both nodes). A sample the node flags ENC_STATUS_GLITCH
+  keeps its time but not its angles: :attr:`theta` holds the last good reading (``glitches``).
 * :meth:`send_brake` sends BRAKE_CMD with the protocol's counter and CRC (the codec); a current
   that cannot be encoded (NaN, negative, above 2 A) is replaced by zero and counted, never sent.
   The hot path reuses one ``can.Message``.
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 import can
 
 from driver.protocol import (
+    ENC_STATUS_GLITCH,
     ENC_STATUS_REBOOT,
     NODE_BOOT,
     BrakeCommand,
@@ -119,7 +121,7 @@ class DeviceClient:
         self.on_truth: Callable[[Vec3, int], None] | None = None
         # counters
         self.frames_rx = self.encoder_frames = self.stale_frames = self.bad_frames = 0
-        self.truth_frames = self.reboots = self.resyncs = self.superseded = 0
+        self.truth_frames = self.reboots = self.resyncs = self.superseded = self.glitches = 0
         self.commands_sent = self.bad_commands = self.send_errors = 0
         # hot path: one reusable message, the IDs as locals
         self._cmd = can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False, data=bytearray(8))
@@ -187,7 +189,10 @@ class DeviceClient:
             return False
         self._booting = booting
         self.arrival_ns = now
-        self.theta = decode_angles(counts, self.encoder_bits)
+        if status & ENC_STATUS_GLITCH and last is not None:
+            self.glitches += 1  # the node flags this reading as bad: hold the last good angles
+        else:
+            self.theta = decode_angles(counts, self.encoder_bits)
         self.counter = counter
         self.status = status
         self.step = step
@@ -344,6 +349,6 @@ class DeviceClient:
         return {"frames_rx": self.frames_rx, "encoder_frames": self.encoder_frames,
                 "stale_frames": self.stale_frames, "bad_frames": self.bad_frames,
                 "truth_frames": self.truth_frames, "reboots": self.reboots, "resyncs": self.resyncs,
-                "superseded": self.superseded,
+                "superseded": self.superseded, "glitches": self.glitches,
                 "commands_sent": self.commands_sent, "bad_commands": self.bad_commands,
                 "send_errors": self.send_errors}

@@ -49,8 +49,16 @@ import numpy as np
 from driver import rt
 from driver.client import DeviceClient, NodeMissingError
 from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
-from driver.protocol import ENC_STATUS_REBOOT, NodeIds
-from driver.telemetry import FLAG_BOOT, FLAG_ERROR, FLAG_RESYNC, TelemetryRing, TelemetryWriter, offsets
+from driver.protocol import ENC_STATUS_GLITCH, ENC_STATUS_REBOOT, NodeIds
+from driver.telemetry import (
+    FLAG_BOOT,
+    FLAG_ERROR,
+    FLAG_GLITCH,
+    FLAG_RESYNC,
+    TelemetryRing,
+    TelemetryWriter,
+    offsets,
+)
 from driver.timing import LoopTiming, format_table, status_line
 from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation
@@ -225,7 +233,10 @@ class Daemon:
             if wait(left * 1e-9 if left > 0 else 0.0):
                 arrival = client.arrival_ns
                 got_any = True
-                flags = FLAG_BOOT if client.status & ENC_STATUS_REBOOT else 0
+                st = client.status
+                flags = FLAG_BOOT if st & ENC_STATUS_REBOOT else 0
+                if st & ENC_STATUS_GLITCH:
+                    flags |= FLAG_GLITCH
                 if self.mode == "stale":
                     self._resume(arrival - last_fresh)
                 meas = Measurement(client.k * dt, client.theta)

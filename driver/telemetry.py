@@ -31,8 +31,9 @@ FIELDS: tuple[tuple[str, int], ...] = (
     ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
 )
 #: ``flags`` column bits: the node was booting; the loop state was (re)initialised at this sample;
-#: the ControlStep failed at this sample (zero current was sent)
-FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR = 1, 2, 4
+#: the ControlStep failed at this sample (zero current was sent); the node flagged the reading as a
+#: glitch (the last good angles were used)
+FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH = 1, 2, 4, 8
 FORMATS = (".npz", ".csv")
 
 

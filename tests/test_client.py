@@ -11,6 +11,7 @@ import pytest
 
 from driver.client import DeviceClient, FirmwareError, NodeMissingError
 from driver.protocol import (
+    ENC_STATUS_GLITCH,
     ENC_STATUS_OK,
     ENC_STATUS_REBOOT,
     NODE_BOOT,
@@ -115,6 +116,21 @@ def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
         fresh.append((client.counter, client.k, client.step))
     assert fresh == [(250, 0, 0), (251, 1, 1), (253, 3, 2), (254, 4, 1), (255, 5, 1), (0, 6, 1), (2, 8, 2)]
     assert client.stale_frames == 2  # the repeated 251 and the late 252
+
+
+def test_a_flagged_glitch_keeps_the_time_but_not_the_angles(pair) -> None:
+    dev, host = pair
+    client = DeviceClient(host)
+    encoder(dev, (400, 800, 1200), 0)
+    encoder(dev, (400 + 64 * 4, 800, 1200), 1, ENC_STATUS_GLITCH)  # a jump the node knows is bad
+    encoder(dev, (404, 800, 1200), 2)
+    got = []
+    while client.wait_encoder(0.1, latest=False):
+        got.append((client.k, client.theta[0]))
+    lsb = 2 * math.pi / (1 << 14)
+    assert [k for k, _ in got] == [0, 1, 2] and client.glitches == 1
+    assert got[1][1] == got[0][1] == pytest.approx(400 * 2 * math.pi / 65536 + lsb / 2)
+    assert got[2][1] == pytest.approx(got[0][1] + lsb)
 
 
 def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
