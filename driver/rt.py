@@ -5,6 +5,8 @@
 * **GC**: ``gc.collect(); gc.freeze()`` after start-up moves the whole set-up heap out of the
   collector's sight; in the loop the collector is disabled and the loop calls :func:`idle_collect`
   in its slack (a gen-0 collection of only the objects made since, tens of µs).
+* **GIL switch interval 0.5 ms** (from CPython's 5 ms): a helper thread (the telemetry writer)
+  that holds the GIL when a frame arrives hands it over after at most this long.
 * **SCHED_FIFO and CPU affinity**, optional: applied to the calling thread (Linux semantics of
   pid 0), so start helper threads before calling :func:`apply` — they keep normal priority.
   When the kernel refuses (EPERM without CAP_SYS_NICE / RLIMIT_RTPRIO, no such CPU) the loop runs
@@ -17,12 +19,14 @@ import ctypes
 import gc
 import logging
 import os
+import sys
 from dataclasses import dataclass, field
 
 log = logging.getLogger("driver.rt")
 
 PR_SET_TIMERSLACK = 29
 GC_IDLE_THRESHOLD = 700  # gen-0 allocations before an idle collection (CPython's own default)
+SWITCH_INTERVAL = 0.0005  # s, ecosystem-notes §6: 3.07 ms → 0.59 ms loop lateness beside a busy thread
 
 
 def set_timer_slack(ns: int = 1) -> bool:
@@ -38,6 +42,7 @@ class RtState:
     """What :func:`apply` did, so :func:`restore` can undo it; ``warnings`` are the refusals."""
 
     gc_was_enabled: bool = True
+    switch_interval: float = 0.005
     froze: bool = False
     slack: bool = False
     policy: tuple[int, int] | None = None  # previous (policy, priority) if changed
@@ -49,7 +54,8 @@ class RtState:
 
 def apply(priority: int | None = None, cpu: int | None = None, freeze: bool = True) -> RtState:
     """Prepare the calling thread for the loop; never raises for a refused request (warns)."""
-    st = RtState(gc_was_enabled=gc.isenabled())
+    st = RtState(gc_was_enabled=gc.isenabled(), switch_interval=sys.getswitchinterval())
+    sys.setswitchinterval(SWITCH_INTERVAL)
     st.slack = set_timer_slack(1)
     if not st.slack:
         st.warnings.append("timer slack could not be set (prctl unavailable): waits may overshoot ~50 µs")
@@ -103,5 +109,6 @@ def restore(st: RtState) -> None:
             log.warning("could not restore the CPU affinity: %s", err)
     if st.froze:
         gc.unfreeze()
+    sys.setswitchinterval(st.switch_interval)
     if st.gc_was_enabled:
         gc.enable()

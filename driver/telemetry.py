@@ -6,8 +6,11 @@ numpy buffer (no allocation, no I/O). Row ``i`` becomes visible to the reader on
 newest row — the TRUTH frame of a sample arrives after the command has gone out.
 
 :class:`TelemetryWriter` (a thread) wakes every ``every`` seconds, copies the new rows out and
-appends them to the file: ``.csv`` (header + rows) or ``.npz`` (rows streamed raw to ``PATH.part``,
-turned into one array per quantity at close — ``t``, ``theta`` (n, 3), ...). With no path it keeps
+appends them raw (float64, ``ndarray.tofile``: tens of µs, so the writer holds the GIL only
+briefly) to ``PATH.part``; at close that file becomes ``.npz`` (one array per quantity: ``t``,
+``theta`` (n, 3), ...) or ``.csv`` (header + rows). Text formatting during the run would hold the
+GIL for milliseconds per drain and delay the loop. After a crash ``PATH.part`` holds every row
+drained so far: ``np.fromfile(part).reshape(-1, len(columns()))``. With no path it keeps
 them in memory (:meth:`TelemetryWriter.arrays`), for the in-process API and tests. If the writer
 falls more than a ring behind, the oldest rows are lost and counted (``dropped``), never the loop
 blocked. The thread can also run a periodic callback (the daemon's status line).
@@ -143,11 +146,7 @@ class TelemetryWriter:
     def start(self) -> TelemetryWriter:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            if self.path.suffix.lower() == ".csv":
-                self._fh = open(self.path, "w")  # noqa: SIM115 (closed in close())
-                self._fh.write(",".join(columns(self.ring.fields)) + "\n")
-            else:
-                self._fh = open(self._part, "wb")  # noqa: SIM115
+            self._fh = open(self._part, "wb")  # noqa: SIM115 (closed in close())
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
         self._thread.start()
         return self
@@ -170,8 +169,7 @@ class TelemetryWriter:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
-            if self.path is not None and self.path.suffix.lower() == ".npz":
-                self._finish_npz()
+            self._finish()
 
     def __enter__(self) -> TelemetryWriter:
         return self.start()
@@ -200,18 +198,20 @@ class TelemetryWriter:
                 return 0
             if self._fh is None:
                 self._chunks.append(rows)
-            elif self.path is not None and self.path.suffix.lower() == ".csv":
-                np.savetxt(self._fh, rows, delimiter=",", fmt="%.10g")
-                self._fh.flush()
             else:
                 rows.tofile(self._fh)
                 self._fh.flush()
             self.rows_written += len(rows)
             return len(rows)
 
-    def _finish_npz(self) -> None:
+    def _finish(self) -> None:
         raw = np.fromfile(self._part, dtype=np.float64).reshape(-1, self.ring.width)
-        np.savez(self.path, columns=np.array(columns(self.ring.fields)), **split(raw, self.ring.fields))
+        assert self.path is not None
+        if self.path.suffix.lower() == ".csv":
+            np.savetxt(self.path, raw, delimiter=",", fmt="%.17g", header=",".join(columns(self.ring.fields)),
+                       comments="")
+        else:
+            np.savez(self.path, columns=np.array(columns(self.ring.fields)), **split(raw, self.ring.fields))
         self._part.unlink()
 
     def arrays(self) -> dict[str, np.ndarray]:

@@ -6,6 +6,7 @@ import gc
 import itertools
 import math
 import os
+import sys
 import threading
 import time
 
@@ -167,16 +168,17 @@ def test_rt_requests_that_are_refused_fall_back_with_warnings(monkeypatch) -> No
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
-    was = gc.isenabled()
+    was, switch = gc.isenabled(), sys.getswitchinterval()
     st = rt.apply(priority=50, cpu=0, freeze=False)
     try:
         assert not gc.isenabled()  # the loop runs without the collector
+        assert sys.getswitchinterval() == pytest.approx(rt.SWITCH_INTERVAL)
         assert not st.fifo and st.cpu is None
         text = " ".join(st.warnings)
         assert "SCHED_FIFO priority 50 refused" in text and "CPU affinity 0 refused" in text
     finally:
         rt.restore(st)
-    assert gc.isenabled() == was
+    assert gc.isenabled() == was and sys.getswitchinterval() == switch
 
 
 def test_idle_collect_runs_only_past_the_threshold() -> None:

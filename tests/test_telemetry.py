@@ -84,8 +84,7 @@ def test_writer_thread_streams_every_row_to_the_file(tmp_path, suffix) -> None:
         np.testing.assert_allclose(data[name], expect[name], rtol=1e-9)
     if suffix == ".csv":
         assert path.read_text().splitlines()[0].split(",") == columns()
-    else:
-        assert not path.with_name(path.name + ".part").exists()
+    assert not path.with_name(path.name + ".part").exists()
 
 
 def test_writer_in_memory_counts_rows_lost_to_a_burst() -> None:
@@ -103,3 +102,16 @@ def test_writer_in_memory_counts_rows_lost_to_a_burst() -> None:
 def test_writer_refuses_unknown_formats(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"\.npz or \.csv"):
         TelemetryWriter(TelemetryRing(4), tmp_path / "x.json")
+
+
+def test_part_file_holds_every_drained_row_while_running(tmp_path) -> None:
+    ring = TelemetryRing(64)
+    path = tmp_path / "tel.csv"
+    writer = TelemetryWriter(ring, path, every=3600.0).start()  # drained by hand below
+    for i in range(10):
+        ring.write(*row(i))
+    writer.drain()
+    part = np.fromfile(path.with_name("tel.csv.part")).reshape(-1, len(columns()))
+    np.testing.assert_array_equal(part, np.array([row(i) for i in range(9)]))  # row 9 still open
+    writer.close()
+    assert len(load(path)["t"]) == 10
