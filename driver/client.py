@@ -3,7 +3,10 @@
 * :meth:`DeviceClient.wait_for_nodes` waits for the nodes' heartbeats and checks their firmware;
   after the timeout it raises :class:`NodeMissingError` naming the node (and its CAN ID) that was
   not heard. A firmware whose major version differs from the expected one, or that is older,
-  raises :class:`FirmwareError`.
+  raises :class:`FirmwareError`. Once a node is identified, a heartbeat naming an incompatible
+  firmware is counted (``bad_frames``) and ignored until ``FW_CONFIRM`` in a row name the same
+  one (a real firmware change after a reboot) — heartbeats carry no checksum, and one corrupted or
+  foreign frame must not stop the loop.
 * The latest encoder sample is in :attr:`theta` (rad: the wire counts through the host decode of
   ``estimator.sensing.decode_angles``, half-count corrected, the same as the offline runner's),
   :attr:`counter`, :attr:`status`, :attr:`k` (sample number since the first one seen, advanced by
@@ -55,6 +58,8 @@ log = logging.getLogger("driver.client")
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 NODES = ("encoder", "brake")
+#: heartbeats in a row that must name the same incompatible firmware before an identified node is refused
+FW_CONFIRM = 3
 _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
 
 
@@ -77,6 +82,8 @@ class NodeInfo:
     heartbeats: int = 0
     reboots: int = 0
     last_seen: float = 0.0  # time.monotonic()
+    fw_claim: tuple[int, int, int] | None = None  # an incompatible firmware heard after identification
+    fw_claims: int = 0  # ... in that many heartbeats in a row
 
     def describe(self) -> str:
         if not self.seen:
@@ -205,6 +212,14 @@ class DeviceClient:
 
     def _heartbeat(self, node: NodeInfo, data: bytearray) -> None:
         hb = decode_heartbeat(data)
+        if node.fw is not None and not self._compatible(hb.fw):
+            node.fw_claims = node.fw_claims + 1 if hb.fw == node.fw_claim else 1
+            node.fw_claim = hb.fw
+            if node.fw_claims < FW_CONFIRM:
+                self.bad_frames += 1
+                return
+        else:
+            node.fw_claims = 0
         if node.seen and hb.state == NODE_BOOT and node.state != NODE_BOOT:
             node.reboots += 1
             self.reboots += 1
@@ -216,10 +231,14 @@ class DeviceClient:
         node.last_seen = time.monotonic()
         self._check_firmware(node)
 
+    def _compatible(self, fw: tuple[int, int, int]) -> bool:
+        want = self.firmware
+        return fw[0] == want[0] and fw[1:] >= want[1:]
+
     def _check_firmware(self, node: NodeInfo) -> None:
         want, fw = self.firmware, node.fw
         assert fw is not None
-        if fw[0] != want[0] or fw[1:] < want[1:]:
+        if not self._compatible(fw):
             raise FirmwareError(
                 f"{node.name} node (0x{node.can_id:03X}) runs firmware {'.'.join(map(str, fw))}; "
                 f"this host needs {want[0]}.x ≥ {'.'.join(map(str, want))}")
