@@ -81,6 +81,7 @@ class FakeDevice(threading.Thread):
     def __init__(self, bus: can.BusABC, gap: tuple[float, float], run_for: float, brake_node: bool = True):
         super().__init__(daemon=True)
         self.bus, self.gap, self.run_for, self.brake_node = bus, gap, run_for, brake_node
+        self.done = threading.Event()  # set by the test once the daemon has returned
         self.commands: list[tuple[float, tuple]] = []  # (time since start, currents)
         self.sent: list[float] = []
         self.t0 = 0.0
@@ -93,7 +94,7 @@ class FakeDevice(threading.Thread):
         hbs = [can.Message(arbitration_id=i, data=data, is_extended_id=False) for i in ids]
         self.t0 = t0 = time.monotonic()
         counter, i = 0, 0
-        while (t := time.monotonic() - t0) < self.run_for:
+        while (t := time.monotonic() - t0) < self.run_for or not self.done.wait(0):
             if i % 100 == 0:
                 for m in hbs:
                     self.bus.send(m)
@@ -125,6 +126,8 @@ def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(pair) -> None
     fake = FakeDevice(dev, gap, run_for=1.6)
     fake.start()
     s = daemon.run(duration=1.5)
+    time.sleep(0.05)
+    fake.done.set()
     fake.join()
     assert s["stale_events"] >= 1
     stale_lines = [x for x in lines if "STALE" in x]
@@ -135,16 +138,17 @@ def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(pair) -> None
     last_before = max(t for t in fake.sent if t < gap[0])
     first_after = min(t for t in fake.sent if t >= gap[1])
     before = [c for t, c in cmds if 0.2 < t < last_before]
-    assert sum(max(c) > 0 for c in before) > 0.5 * len(before)  # braking the moving handle
+    assert sum(max(c) > 0 for c in before) > 0.5 * len(before), lines  # braking the moving handle
     # within the limit (+ very generous slack: a loaded CI machine) of the last frame: zero, and zero
     # until the frames return
     zero_from = last_before + stale + 0.2
     in_gap = [c for t, c in cmds if zero_from < t < gap[1]]
     assert len(in_gap) > 20, "the timer fallback must keep commanding zero during the gap"
     assert all(c == (0.0, 0.0, 0.0) for c in in_gap)
-    assert next(t for t, c in cmds if t > last_before and c == (0.0, 0.0, 0.0)) < zero_from
+    first_zero = next(t for t, c in cmds if t > last_before and c == (0.0, 0.0, 0.0))
+    assert first_zero < zero_from, (first_zero - last_before, lines)
     after = [c for t, c in cmds if first_after + 0.05 < t < 1.45]
-    assert sum(max(c) > 0 for c in after) > 0.5 * len(after)  # control resumed
+    assert sum(max(c) > 0 for c in after) > 0.5 * len(after), lines  # control resumed
     assert cmds[-1][1] == (0.0, 0.0, 0.0)  # shutdown
 
 
@@ -157,6 +161,8 @@ def test_a_silent_brake_node_is_named_and_the_brakes_still_end_at_zero(pair) -> 
     fake.start()
     with pytest.raises(NodeMissingError, match=r"brake node \(CAN ID 0x109\) within 0.3 s"):
         daemon.run(duration=5.0)
+    time.sleep(0.05)
+    fake.done.set()
     fake.join()
     assert fake.commands and fake.commands[-1][1] == (0.0, 0.0, 0.0)
     assert daemon.mode == "stopped"
