@@ -1,0 +1,32 @@
+"""Real time (not lockstep): the daemon against the emulator's wall-clock device keeps the 1 kHz rate.
+
+3 s of S3 (the controller on) on ``--hil-interface`` (default: virtual, the emulator in a thread of
+this process — it shares the GIL with the daemon, the hard case). The bounds are loose on purpose:
+on the shared 2-core VM (load average 3–4) six runs gave 1858–2812 cycles in 3 s (62–94 % of
+3000; 80–98 % of the samples the device managed to send) and a median period of 996–1000 µs. So:
+the median period within 20 % of 1 ms (the rate), at least half the nominal cycles and 60 % of the
+device's samples served, never more cycles than samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DURATION = 3.0  # s of loop
+DT = 1e-3
+
+
+def test_the_loop_keeps_its_rate_in_real_time(hil_daemon) -> None:
+    run = hil_daemon(3, lockstep=False, duration=DURATION)
+    s = run.summary
+    expected = DURATION / DT
+    periods = run.telemetry["period_us"]  # µs between consecutive fresh samples (NaN after a gap)
+    assert abs(np.nanmedian(periods) - 1000.0) <= 200.0, np.nanmedian(periods)
+    assert 0.5 * expected <= s["cycles"] <= 1.02 * expected + 10, s
+    sent = s["cycles"] + s["missed_frames"]  # the device's samples in the loop's time (counter gaps)
+    assert s["cycles"] >= 0.6 * sent, s
+    assert s["step_errors"] == 0
+    # the controller ran (S3 brakes with a few mA) and the brakes ended at zero
+    assert np.nanmax(run.telemetry["current"]) > 1e-3
+    if run.final_setpoint is not None:
+        assert run.final_setpoint == (0.0, 0.0, 0.0)
