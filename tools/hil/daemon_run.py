@@ -38,7 +38,8 @@ class DaemonRun:
     summary: dict
     truth: dict[str, np.ndarray] | None  # Emulator.truth(); None with the emulator in another process
     final_setpoint: tuple | None  # the brake node's setpoint after the run (in-process transports)
-    device_stats: dict = field(default_factory=dict)
+    device_stats: dict = field(default_factory=dict)  # Emulator.stats(), or {"haptics_sim": its output}
+    daemon: Daemon | None = None  # the daemon that ran (its client's counters, table())
 
     @property
     def n(self) -> int:
@@ -133,7 +134,8 @@ def run_daemon(options: HilOptions | None = None, scenario: int | str | Scenario
     truth = dev.emulator.truth() if dev.emulator is not None else None
     stats = dev.emulator.stats() if dev.emulator is not None else {"haptics_sim": dev.process_output}
     return DaemonRun(scenario=scn, observer=observer, sensing=dev.sensing, telemetry=daemon.telemetry(),
-                     summary=summary, truth=truth, final_setpoint=dev.final_setpoint, device_stats=stats)
+                     summary=summary, truth=truth, final_setpoint=dev.final_setpoint, device_stats=stats,
+                     daemon=daemon)
 
 
 __all__ = ["DaemonRun", "OBSERVERS", "daemon_config", "run_daemon"]
