@@ -30,7 +30,7 @@ from driver.protocol import (
 from driver.telemetry import FLAG_BOOT, FLAG_RESYNC
 from estimator.kinematics import Kinematics
 from estimator.params import HOME, PAPER
-from firmware_sim.emulator import Emulator
+from estimator.sensing import Sensing
 from firmware_sim.encoder_node import quantise, to_wire
 
 _chan = itertools.count()
@@ -46,25 +46,20 @@ def pair():
     host.shutdown()
 
 
-def test_lockstep_with_the_emulator_controls_every_sample_and_records_it(pair) -> None:
-    dev, host = pair
-    emu = Emulator(dev, 3, clock="lockstep", lockstep_timeout=30.0, truth_frames=True)
-    cfg = parse_config({"scene": {"type": "profile", "scenario": 3},
-                        "loop": {"stale_limit": 30.0, "frame_timeout": 30.0, "status_every": 0.0}})
-    daemon = Daemon(host, cfg, status=None)
+def test_lockstep_with_the_emulator_controls_every_sample_and_records_it(hil_daemon) -> None:
     n = 600
-    emu.start()
-    try:
-        s = daemon.run(n_cycles=n)
-    finally:
-        emu.stop()
-    tel, truth = daemon.telemetry(), emu.truth()
+    # the HIL plugin's lockstep harness (tools/hil), encoders mounted without offsets
+    sensing = Sensing("encoder_kalman", encoder_bits=14, offsets_counts=(0, 0, 0))
+    run = hil_daemon(3, n_cycles=n, sensing=sensing)
+    if run.truth is None:
+        pytest.skip("needs the in-process emulator's record (--hil-interface virtual or socketcan)")
+    s, tel, truth = run.summary, run.telemetry, run.truth
     assert s["cycles"] == n and len(tel["t"]) == n and s["telemetry_dropped"] == 0
     # the device applied every command the daemon computed (after its boot), then the final zeros
-    b = emu.brake.counters()
-    assert b["accepted"] + b["ignored"] == n + daemon.client.zero_repeats
+    b = run.device_stats["brake"]
+    assert b["accepted"] + b["ignored"] == n + run.daemon.client.zero_repeats
     assert b["ignored"] == 10  # the boot phase
-    assert emu.brake.setpoint == (0.0, 0.0, 0.0)
+    assert run.final_setpoint == (0.0, 0.0, 0.0)
     np.testing.assert_allclose(truth["currents"][10:n], tel["current"][10:n], atol=1e-4)  # wire LSB
     assert np.max(tel["current"]) > 2e-3  # the controller did brake (S3 renders 0.1 N: ~5 mA)
     # TRUTH frames landed on their own rows (1 mN wire resolution)
