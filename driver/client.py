@@ -13,7 +13,8 @@
   the counter, so a lost frame advances it by two), :attr:`step` (the counter advance of the last
   fresh sample: 1 normally, > 1 after lost frames, 0 for the first sample and after a resync) and
   :attr:`arrival_ns` (``perf_counter_ns`` when it was received). Frames with an old or repeated
-  counter are discarded and counted (``stale_frames``). An encoder node reboot (its frames flagged
+  counter are discarded and counted (``stale_frames``) — after a gap too (:meth:`resync`), unless
+  the gap was long enough for the counter to have lapped. An encoder node reboot (its frames flagged
   ENC_STATUS_REBOOT again, the counter restarting) is a resync, as is a BOOT heartbeat from a node
   that had been up (``reboots`` counts both nodes). A sample the node flags ENC_STATUS_GLITCH
   keeps its time but not its angles: :attr:`theta` holds the last good reading (``glitches``).
@@ -60,6 +61,8 @@ ZERO3: Vec3 = (0.0, 0.0, 0.0)
 NODES = ("encoder", "brake")
 #: heartbeats in a row that must name the same incompatible firmware before an identified node is refused
 FW_CONFIRM = 3
+#: sample periods after which the 8-bit counter may have lapped (half its range: the freshness window)
+_LAP_PERIODS = 128
 _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
 
 
@@ -179,8 +182,15 @@ class DeviceClient:
                 self.k = -1
                 advance = 1
             else:
-                self.resyncs += 1
                 restarted = booting and not self._booting
+                if not restarted and not counter_is_fresh(last, counter) \
+                        and now - self.arrival_ns < _LAP_PERIODS * self._period_ns:
+                    # behind the last accepted sample, and too soon for the counter to have lapped:
+                    # an old frame (delayed, duplicated) arriving first after a gap is no news —
+                    # taking it would control on stale angles and lose the time
+                    self.stale_frames += 1
+                    return False
+                self.resyncs += 1
                 if restarted:
                     log.warning("encoder node restarted (counter %d -> %d): resynchronising", last, counter)
                 if not restarted and counter_is_fresh(last, counter):
@@ -207,7 +217,8 @@ class DeviceClient:
         return True
 
     def resync(self) -> None:
-        """Accept the next encoder sample whatever its counter (call after a long gap)."""
+        """Accept the next encoder sample whatever its counter (call after a long gap) — except
+        one behind the last accepted sample less than 128 periods after it (an old frame)."""
         self._resync = True
 
     def _heartbeat(self, node: NodeInfo, data: bytearray) -> None:

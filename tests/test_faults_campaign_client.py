@@ -64,3 +64,44 @@ def test_before_identification_the_first_incompatible_heartbeat_still_raises() -
             DeviceClient(bus).handle(hb((1, 0, 0), aid=IDS.heartbeat_encoder))
     finally:
         bus.shutdown()
+
+
+# --- found by the delay spikes: after a gap, the first frame to arrive may be an OLD one ------------
+def enc(counter: int) -> can.Message:
+    from driver.protocol import EncoderSample, encode_encoder
+
+    return can.Message(arbitration_id=IDS.encoder, is_extended_id=False,
+                       data=encode_encoder(EncoderSample((4 * counter, 0, 0), counter & 0xFF, 0)))
+
+
+def test_a_resync_does_not_take_an_old_frame_that_arrives_first_after_a_gap() -> None:
+    bus = can.Bus(interface="virtual", channel="resync-old")
+    try:
+        c = DeviceClient(bus)
+        for i in range(61):
+            assert c.handle(enc(i))
+        theta, k = c.theta, c.k
+        c.resync()  # what the daemon does after its stale limit
+        for old in (30, 31, 60):  # held back by a delay spike / a duplicate: behind sample 60
+            assert not c.handle(enc(old))
+        assert c.stale_frames == 3 and c.resyncs == 0 and c.theta == theta and c.k == k
+        assert c.handle(enc(62))  # the first new one: accepted, as a resync
+        assert c.counter == 62 and c.step == 0 and c.resyncs == 1 and c.k == k + 2
+    finally:
+        bus.shutdown()
+
+
+def test_after_a_gap_long_enough_to_lap_the_counter_any_counter_is_taken() -> None:
+    import time
+
+    bus = can.Bus(interface="virtual", channel="resync-lap")
+    try:
+        c = DeviceClient(bus, period=1e-4)  # 128 periods = 12.8 ms
+        for i in range(61):
+            c.handle(enc(i))
+        time.sleep(0.03)
+        c.resync()
+        assert c.handle(enc(30))  # behind by the counter, but 300 periods passed: it may have lapped
+        assert c.step == 0 and c.resyncs == 1 and c.k - 60 >= 250
+    finally:
+        bus.shutdown()
