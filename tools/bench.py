@@ -22,6 +22,7 @@ BENCHES = {
     "brake": ("firmware_sim.brake:bench_brake", "Preisach brake and host compensator, µs per 1 ms sample"),
     "kalman": ("tools.bench_kalman:run", "Kalman velocity filter vs filterpy per cycle; --tune: the q rule"),
     "loop": ("tools.bench_loop:run", "control daemon in real time vs the emulator in another process"),
+    "faults": ("tools.bench_faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
 }
 
 
