@@ -68,13 +68,18 @@ def test_teardown_zeroes_the_brakes_even_when_the_controller_fails(hil_device) -
     dev.close()  # idempotent (the fixture closes again)
 
 
-def test_host_run_f_true_is_the_emulator_s_truth_within_the_frame_resolution() -> None:
-    with HilDevice(HilOptions(), 2) as dev:
-        run = dev.run(lambda t, th: ZERO3, n_samples=300)
-        truth = dev.truth()
-    np.testing.assert_array_equal(run.k, np.arange(300))
-    np.testing.assert_allclose(run.t, np.arange(300) * 1e-3, atol=1e-12)
-    np.testing.assert_allclose(run.F_true[:299], truth["F_user"][:299], atol=6e-4)  # TRUTH: 1 mN
+def test_host_runs_continue_one_another_and_f_true_is_the_emulator_s_truth() -> None:
+    with HilDevice(HilOptions(timeout=5.0), 2) as dev:
+        first = dev.run(lambda t, th: ZERO3, n_samples=150)
+        second = dev.run(lambda t, th: ZERO3, n_samples=150)  # the sample after the first run's last
+    truth = dev.truth()  # after the close: the device has computed every sample answered
+    timeouts = dev.emulator.clock.stats.timeouts
+    assert timeouts == 0  # the device never had to advance alone: every sample was answered
+    k = np.concatenate([first.k, second.k])
+    np.testing.assert_array_equal(k, np.arange(300))
+    np.testing.assert_allclose(np.concatenate([first.t, second.t]), np.arange(300) * 1e-3, atol=1e-12)
+    F = np.concatenate([first.F_true, second.F_true])
+    np.testing.assert_allclose(F, truth["F_user"][:300], atol=6e-4)  # TRUTH frames: 1 mN, none missing
 
 
 def test_the_hub_runs_the_emulator_in_another_process() -> None:

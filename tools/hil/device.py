@@ -168,7 +168,9 @@ class HilDevice:
         self.process_output = ""
         self.client: DeviceClient | None = None
         self.final_setpoint: Vec3 | None = None  # the brake node's setpoint after close (in-process)
-        self._truth: list[tuple[int, Vec3]] = []
+        self._truth: list[tuple[int, Vec3]] = []  # (counter, force) of every TRUTH frame, in order
+        self._truth_cursor = 0  # frames before this one belong to earlier runs
+        self._answered = -1  # client.k of the last sample answered by run()
         self._opened = self._started = self._closed = False
 
     # ------------------------------------------------------------------ set-up
@@ -296,29 +298,46 @@ class HilDevice:
         th = np.empty((n, 3))
         cur = np.empty((n, 3))
         counters = np.empty(n, dtype=np.int64)
-        del self._truth[:]
         for i in range(n):
-            if not c.wait_encoder(timeout):
-                raise TimeoutError(f"no ENCODER frame within {timeout:g} s at host sample {i} (device "
-                                   f"sample {c.k + 1}){self._process_note()}")
+            # a sample already received and not answered (during the last run's tail, or with the
+            # nodes' heartbeats) is answered first: in lockstep the device waits for exactly that
+            if c.counter is None or c.k <= self._answered:
+                if not c.wait_encoder(timeout):
+                    raise TimeoutError(f"no ENCODER frame within {timeout:g} s at host sample {i} (device "
+                                       f"sample {c.k + 1}){self._process_note()}")
             t = c.k * dt
             currents = tuple(controller(t, c.theta))
             c.send_brake(currents)  # type: ignore[arg-type]
+            self._answered = c.k
             k[i], counters[i] = c.k, c.counter
             th[i], cur[i] = c.theta, currents
+        if self.truth_frames:
+            self._await_truth(int(counters[-1]))
         return HostRun(t=k * dt, k=k, theta=th, currents=cur, F_true=self._match_truth(counters))
+
+    def _await_truth(self, counter: int, limit: float = 0.5) -> None:
+        """The last sample's TRUTH frame follows its ENCODER frame: wait for it (briefly)."""
+        end = time.monotonic() + limit
+        c = self.client
+        while not any(ctr == counter for ctr, _ in self._truth[self._truth_cursor:][-4:]):
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            c.poll(min(left, 0.01))  # type: ignore[union-attr]
 
     def _match_truth(self, counters: np.ndarray) -> np.ndarray:
         """TRUTH frames (in order, one per sample) onto their samples by the 8-bit counter."""
         out = np.full((len(counters), 3), np.nan)
         frames = self._truth
-        j = 0
+        j = self._truth_cursor
         for i, ctr in enumerate(counters):
-            while j < len(frames) and frames[j][0] != ctr:
-                j += 1
-            if j < len(frames):
-                out[i] = frames[j][1]
-                j += 1
+            at = j
+            while at < len(frames) and frames[at][0] != ctr:
+                at += 1
+            if at < len(frames):  # else: this sample's frame was lost; keep looking from j
+                out[i] = frames[at][1]
+                j = at + 1
+        self._truth_cursor = j
         return out
 
     def truth(self) -> dict[str, np.ndarray]:
