@@ -7,12 +7,18 @@ from pathlib import Path
 
 import pytest
 
+from tools.hil.device import socketcan_unavailable
+
 pytest_plugins = ["pytester"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "test_my_controller.py"
 
 
 def test_the_user_example_passes_with_the_plugin_from_its_entry_point(pytester: pytest.Pytester,
                                                                       hil_options) -> None:
+    if hil_options.interface == "socketcan":
+        reason = socketcan_unavailable(hil_options.socketcan_channel)
+        if reason is not None:
+            pytest.skip(reason)
     pytester.makepyfile(test_my_controller=EXAMPLE.read_text(encoding="utf-8"))
     assert not (pytester.path / "conftest.py").exists()
     args = ["--hil-interface", hil_options.interface] + (

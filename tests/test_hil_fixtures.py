@@ -44,6 +44,18 @@ def test_the_marker_s_scenario_client_and_emulator_are_one_lockstep_device(hil_c
                                atol=1e-12)
 
 
+@pytest.mark.hil_scenario(1, lockstep=False)
+def test_marker_keywords_reach_the_device_real_time_streams_on(hil_device) -> None:
+    dev = hil_device()  # scenario=None: the marker's scenario and keywords
+    assert dev.scenario.id == 1 and not dev.lockstep
+    if dev.emulator is not None:
+        assert dev.emulator.clock.name == "realtime"
+    run = dev.run(lambda t, th: ZERO3, n_samples=200)
+    # the device keeps its own pace: the host sees fresh samples in order, maybe not all of them
+    assert np.all(np.diff(run.k) >= 1)
+    assert run.t[-1] >= 0.199
+
+
 def test_teardown_zeroes_the_brakes_even_when_the_controller_fails(hil_device) -> None:
     dev = hil_device(1)
 

@@ -8,7 +8,8 @@ Options (defaults: the in-process ``virtual`` bus)::
     --hil-interface virtual|hub|socketcan   virtual: emulator in this process; hub: a private hub on
                                             127.0.0.1 with `haptics sim` in another process;
                                             socketcan: a real SocketCAN channel (skips with the
-                                            reason when this kernel has none)
+                                            reason when this kernel has none); default
+                                            $HAPTICS_HIL_INTERFACE, else virtual
     --hil-channel NAME                      socketcan channel (default vcan0 or
                                             $HAPTICS_SOCKETCAN_CHANNEL); virtual/hub: channel name
     --hil-timeout S                         lockstep waits and start-up (default 30 s)
@@ -40,6 +41,7 @@ costs nothing in a pytest run that does not use it.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
@@ -53,13 +55,14 @@ if TYPE_CHECKING:
     from .device import HilDevice, HilOptions
 
 _INTERFACES = ("virtual", "hub", "socketcan")  # tools.hil.device.INTERFACES, without importing it
+INTERFACE_ENV = "HAPTICS_HIL_INTERFACE"  # the default of --hil-interface (e.g. for a CI guest with vcan0)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     g = parser.getgroup("haptics-hil", "hardware-in-the-loop (passive-haptics)")
-    g.addoption("--hil-interface", choices=_INTERFACES, default="virtual",
+    g.addoption("--hil-interface", choices=_INTERFACES, default=os.environ.get(INTERFACE_ENV) or "virtual",
                 help="bus for the HIL fixtures: virtual (in-process, default), hub (emulator in another "
-                     "process through a private hub), socketcan (a real channel)")
+                     f"process through a private hub), socketcan (a real channel); default ${INTERFACE_ENV}")
     g.addoption("--hil-channel", default=None, metavar="NAME",
                 help="channel: socketcan (default vcan0 or $HAPTICS_SOCKETCAN_CHANNEL); virtual/hub name")
     g.addoption("--hil-timeout", type=float, default=30.0, metavar="S",
