@@ -48,6 +48,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -112,6 +113,10 @@ class CampaignInjector(FaultInjector):
         self._base = {"tx": cfg.tx, "rx": cfg.rx}
         self.encoder_lost = self.command_lost = False
         self.spiked = {"tx": 0, "rx": 0}  # frames held by a spike
+        # per link and CAN ID: frames dropped, frames duplicated; device times of dropped ENCODER frames
+        self.dropped_ids: dict[str, Counter] = {"tx": Counter(), "rx": Counter()}
+        self.duplicated_ids: dict[str, Counter] = {"tx": Counter(), "rx": Counter()}
+        self.encoder_dropped_at: list[float] = []
 
     def _spike(self, link: str, now: float) -> float:
         return sum(s.delay for s in self.spikes if s.link == link and s.start <= now < s.start + s.length)
@@ -122,10 +127,19 @@ class CampaignInjector(FaultInjector):
         if extra:
             link.cfg = replace(self._base[name], delay=self._base[name].delay + extra)
             self.spiked[name] += 1
+        st = link.stats
+        dropped, duplicated = st.dropped, st.duplicated
         try:
-            return link.push(msg, now)
+            out = link.push(msg, now)
         finally:
             link.cfg = self._base[name]
+        if st.dropped != dropped:
+            self.dropped_ids[name][msg.arbitration_id] += 1
+            if msg.arbitration_id == self.ids.encoder:
+                self.encoder_dropped_at.append(now)
+        if st.duplicated != duplicated:
+            self.duplicated_ids[name][msg.arbitration_id] += 1
+        return out
 
     def outgoing(self, msg: can.Message, now: float) -> list[can.Message]:
         if now < self.clean_until:
@@ -427,6 +441,8 @@ def run_loss(rate: float, seed: int = 1, scenario: int = 2, observer: str = "mom
         "max_direction_error_deg": m["max_direction_error_deg"],
         "mean_magnitude_error_pct": m["mean_magnitude_error_pct"],
         "samples_device": n, "samples_controlled": int(keep.sum()), "metric_samples": m["samples"],
+        "encoder_frames_dropped": sum(1 for t in inj.encoder_dropped_at if round(t / scn.dt) < n),
+        "commands_dropped": inj.dropped_ids["rx"][IDS.brake_cmd],
         "tx_dropped": st["tx"]["dropped"], "tx_frames": st["tx"]["frames"],
         "rx_dropped": st["rx"]["dropped"], "rx_frames": st["rx"]["frames"],
         "skipped_samples": clock.skipped, "lockstep_timeouts": clock.stats.timeouts,
@@ -629,27 +645,37 @@ def _kill_once(port: int, dev: Device, cfg: Path, settle: float, min_current: fl
 
 
 def kill_timing(ticks: np.ndarray, rx: list[tuple], t_kill: int, t_end: int | None = None) -> dict:
-    """From the device's logs: the zero after a kill at ``t_kill`` (and before ``t_end``)."""
+    """From the device's logs, for a kill at ``t_kill`` (window up to ``t_end``): when the drive
+    currents became zero for good (until a next daemon's first command), and when (and how many
+    samples after the last command it applied) the node's watchdog expired."""
     t_end = np.iinfo(np.int64).max if t_end is None else t_end
     tk = ticks[:, 0]
     before = np.flatnonzero(tk < t_kill)
     cur_at_kill = float(np.max(ticks[before[-1], 2:5])) if len(before) else 0.0
-    zero = np.flatnonzero((tk >= t_kill) & (tk < t_end) & np.all(ticks[:, 2:5] == 0.0, axis=1))
-    oks = [r for r in rx if r[2] == _V["ok"] and r[0] < t_end]
-    if not len(zero) or not oks:
-        return {"valid": False, "current_at_kill_A": cur_at_kill}
-    row = int(zero[0])
-    t_zero = int(tk[row])
-    last = [r for r in oks if r[0] < t_zero][-1]  # the last command the node applied
+    win = np.flatnonzero((tk >= t_kill) & (tk < t_end))
+    trip = win[ticks[win, 5] == WATCHDOG_EXPIRED]
+    if not len(win) or not len(trip):
+        return {"valid": False, "current_at_kill_A": cur_at_kill, "watchdog_tripped": False}
+    t_trip = int(tk[trip[0]])
+    recover = [r[0] for r in rx if r[2] == _V["ok"] and r[0] > t_trip]  # the next daemon's commands
+    if recover:
+        win = win[tk[win] < recover[0]]
+    on = win[np.any(ticks[win, 2:5] != 0.0, axis=1)]
+    zero_row = int(win[0]) if not len(on) else int(on[-1]) + 1  # zero from here to the window's end
+    t_zero = int(tk[zero_row])
+    oks = [r for r in rx if r[2] == _V["ok"] and r[0] < t_trip]
+    last = oks[-1]  # the last command the node applied before its watchdog expired
     return {
         "valid": cur_at_kill > 0.0,  # the brakes were on when the daemon died
         "kill_to_zero_ms": (t_zero - t_kill) / 1e6,
-        "last_command_to_zero_ms": (t_zero - last[0]) / 1e6,
-        "samples_last_command_to_zero": int(ticks[row, 1]) - int(last[1]),
-        "commands_after_kill": sum(1 for r in oks if t_kill < r[0] < t_zero),
+        "zeroed_by": "watchdog" if zero_row == int(trip[0]) else "a zero command in flight",
+        "kill_to_watchdog_ms": (t_trip - t_kill) / 1e6,
+        "last_command_to_watchdog_ms": (t_trip - last[0]) / 1e6,
+        "samples_last_command_to_watchdog": int(ticks[trip[0], 1]) - int(last[1]),
+        "commands_after_kill": sum(1 for r in oks if r[0] > t_kill),
         "current_at_kill_A": cur_at_kill,
-        "watchdog_tripped": bool(ticks[row, 5] == WATCHDOG_EXPIRED),
-        "fault_heartbeat_state": bool(ticks[row, 6] == NODE_FAULT),
+        "watchdog_tripped": True,
+        "fault_heartbeat_state": bool(ticks[trip[0], 6] == NODE_FAULT),
         "_t_kill": t_kill, "_t_zero": t_zero, "_t_last": last[0],
     }
 
@@ -684,8 +710,8 @@ def run_kill(repeats: int = 1, settle: float = 0.5, scenario: int = 2, min_curre
     return {
         "kill_to_zero_ms": max(ms) if ms else None,  # the worst of the valid kills
         "kill_to_zero_ms_all": ms,
-        "last_command_to_zero_ms_all": [r["last_command_to_zero_ms"] for r in valid],
-        "samples_last_command_to_zero_all": [r["samples_last_command_to_zero"] for r in valid],
+        "last_command_to_watchdog_ms_all": [r["last_command_to_watchdog_ms"] for r in valid],
+        "samples_last_command_to_watchdog_all": [r["samples_last_command_to_watchdog"] for r in valid],
         "valid_kills": len(valid), "kills": len(runs),
         "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs],
         "device_crashed": res["thread_error"] is not None or res["error"] is not None,
@@ -875,7 +901,8 @@ def run_fuzz_direct(n: int = 100_000, seed: int = 11) -> dict:
 
 def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: int = 3000) -> dict:
     """Fuzzed frames through the bus while the daemon runs against the emulator (lockstep,
-    in-process ``virtual``; the device advances alone after 2 ms without an answer)."""
+    in-process ``virtual``; the device advances alone after 2 ms without an answer), from the
+    moment the daemon has identified both nodes."""
     from driver.config import parse_config
     from driver.daemon import Daemon
     from firmware_sim.emulator import Emulator
@@ -894,6 +921,12 @@ def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: in
         sent = [0]
 
         def fuzz() -> None:
+            # from the moment both nodes are identified: before, the start-up check refuses the
+            # first heartbeat naming an incompatible firmware at once, by design
+            nodes = daemon.client.nodes
+            end = time.monotonic() + 30.0
+            while not (nodes["encoder"].seen and nodes["brake"].seen) and time.monotonic() < end:
+                time.sleep(0.001)
             per = max(1, n // samples)  # spread over the run
             for i in range(0, n, per):
                 if not emu.running and i:

@@ -66,7 +66,7 @@ def plot_kill(path: str | Path, kill: dict, window_ms: tuple[float, float] = (-3
         ax.axvline((r["_t_last"] - r["_t_kill"]) / 1e6, ls=":", color=line.get_color(), lw=1.0)
     ax.axvline(0.0, color="k", lw=1.2)
     ax.axvspan(0.0, 10.0, color="0.9", zorder=0, label="kill + 10 ms")
-    ax.set_xlabel("time from SIGKILL [ms]  (dotted: the last command the node applied)")
+    ax.set_xlabel("time from SIGKILL [ms]  (dotted: the last command the node applied before its watchdog)")
     ax.set_ylabel("largest coil drive current [mA]")
     ax.set_title("Daemon killed: the brake node's 5 ms watchdog zeroes the currents")
     ax.grid(alpha=0.3)
