@@ -2,7 +2,9 @@
 
 The marker's skip (no SocketCAN here) lives in tests/conftest.py; these fixtures only run when the
 channel works. Every bus is opened through the project's transport (``driver.transport.open_bus``),
-the path users take with ``--interface socketcan --channel vcan0``.
+the path users take with ``--interface socketcan --channel vcan0``. The HIL kit's fixtures
+(``hil_device``, ``hil_daemon``, plugin tools.hil) use the socketcan transport here, whatever the
+session's ``--hil-interface`` says: ``hil_options`` is overridden for this directory.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import can
 import pytest
 
 from driver.transport import open_bus
+from tools.hil.device import HilOptions
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -22,6 +25,12 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="session")
 def channel() -> str:
     return os.environ.get("HAPTICS_SOCKETCAN_CHANNEL") or "vcan0"
+
+
+@pytest.fixture(scope="session")
+def hil_options(channel: str) -> HilOptions:
+    # lockstep waits never expire, even ~11x slower inside the emulated CI guest
+    return HilOptions(interface="socketcan", channel=channel, timeout=60.0)
 
 
 @pytest.fixture
