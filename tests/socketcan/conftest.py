@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="session")
 def channel() -> str:
-    return os.environ.get("HAPTICS_SOCKETCAN_CHANNEL") or "vcan0"
+    return HilOptions(interface="socketcan").socketcan_channel  # vcan0 or $HAPTICS_SOCKETCAN_CHANNEL
 
 
 @pytest.fixture(scope="session")
