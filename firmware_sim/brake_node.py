@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from driver.protocol import (
+    CURRENT_LSB,
     FAULT_OVERCURRENT,
     FAULT_REJECTED,
     FAULT_WATCHDOG,
@@ -219,3 +220,33 @@ class BrakeNode:
     def counters(self) -> dict:
         return {"accepted": self.accepted, "ignored": self.ignored, "watchdog_trips": self.trips,
                 "reboots": self.reboots, **{f"rejected_{r}": n for r, n in self.rejected.items()}}
+
+
+#: samples a node spends booting before it is operational (the emulator's default)
+DEFAULT_BOOT_SAMPLES = 10
+
+
+class CommandedBrake:
+    """A brake model as the host's commands reach it through the brake node, for runs without a bus
+    (the offline runner): nothing applied while the node boots (its first ``boot_samples``
+    samples), then the setpoints on the wire's ``CURRENT_LSB`` grid. With it an offline run equals a
+    lockstep run through the bus sample for sample (tests/test_hil_scenarios.py)."""
+
+    def __init__(self, brake: BrakeModel, boot_samples: int = DEFAULT_BOOT_SAMPLES) -> None:
+        self.brake = brake
+        self.boot = int(boot_samples)
+        self.n = 0
+
+    def reset(self) -> None:
+        self.brake.reset()
+        self.n = 0
+
+    def step(self, currents: Vec3, dt: float) -> Vec3:
+        if self.n < self.boot:
+            currents = (0.0, 0.0, 0.0)
+        else:
+            lsb = CURRENT_LSB
+            currents = (round(currents[0] / lsb) * lsb, round(currents[1] / lsb) * lsb,
+                        round(currents[2] / lsb) * lsb)
+        self.n += 1
+        return self.brake.step(currents, dt)

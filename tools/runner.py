@@ -29,6 +29,7 @@ from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
 from estimator.sensing import Sensing
 from firmware_sim.brake import ParticleBrake, brake_for_scenario
+from firmware_sim.brake_node import CommandedBrake
 from firmware_sim.encoder_node import quantise, to_wire
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
@@ -136,7 +137,8 @@ def run_scenario(
                            controller=ForceApproximation(params, dt=dt),
                            brake_map=host_brake_map(scn, params, compensated, dt),
                            user_force=user_force)
-        brake = brake_for_scenario(scn.hysteresis, params)
+        # the brake as the commands reach it through the brake node (boot, wire resolution)
+        brake = CommandedBrake(brake_for_scenario(scn.hysteresis, params))
     else:
         step = ControlStep(params, obs, dt=dt, velocity=velocity)
         brake = None
