@@ -277,7 +277,7 @@ def _device_process(conn, go, stop, live, port: int, scenario, faults: FaultConf
         emu.stop()
         conn.send({**probe.as_dict(), "sent": bus.sent, "stats": emu.stats(),
                    "thread_error": None if emu.thread_error is None else repr(emu.thread_error),
-                   "error": None if emu.error is None else str(emu.error), "wall0_ns": int(emu._wall0 * 1e9)})
+                   "error": None if emu.error is None else str(emu.error)})
     except BaseException as err:  # the bench must hear about it, not hang
         conn.send({"exception": repr(err)})
         raise
