@@ -111,14 +111,15 @@ class ControlStep:
         if self.joint_state and velocity is not None:
             raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
 
-    def _rates(self, vel, meas: Measurement, obs=None) -> tuple[tuple | None, mat3.Vec3]:
+    def _rates(self, vel, meas: Measurement, obs=None,
+               h: float | None = None) -> tuple[tuple | None, mat3.Vec3]:
         if self.joint_state:
             return None, self.observer.rate(obs)
         if self.velocity is None:
             if meas.theta_dot is None:
                 raise ValueError("ideal sensing needs θ̇ in the measurement (no velocity filter)")
             return None, meas.theta_dot
-        return self.velocity.step(vel, meas.theta, self.dt)
+        return self.velocity.step(vel, meas.theta, self.dt if h is None else h)
 
     def initial_state(self, meas: Measurement, x_guess: mat3.Vec3 = HOME) -> StepState:
         x, J = self.kin.fk_flat(meas.theta, x_guess)
@@ -132,15 +133,17 @@ class ControlStep:
     def step(
         self, state: StepState, meas: Measurement, F_d: mat3.Vec3 | None = None
     ) -> tuple[StepState, Command, Telemetry]:
-        vel, qd = self._rates(state.vel, meas, state.obs)
         dt = meas.t - state.t
+        # the real interval in whole samples (exactly self.dt normally; 2·dt after a lost frame)
+        h = self.dt * max(1, round(dt / self.dt))
+        vel, qd = self._rates(state.vel, meas, state.obs, h)
         xp, vp = state.x, state.xdot
         try:
             x, J = self.kin.fk_flat(meas.theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]))
         except WorkspaceError:  # a bad warm start (e.g. after a gap in the data): from home
             x, J = self.kin.fk_flat(meas.theta, HOME)
         terms = self.dyn.terms(meas.theta, qd, x, J)
-        obs, tau_hat = self.observer.step(state.obs, terms, state.tau_applied, self.dt)
+        obs, tau_hat = self.observer.step(state.obs, terms, state.tau_applied, h)
         if self.joint_state:  # the estimator has just updated θ̇: the rest of the cycle uses it
             qd = self.observer.rate(obs)
             terms = self.dyn.terms(meas.theta, qd, x, J)

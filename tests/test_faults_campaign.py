@@ -74,10 +74,8 @@ def test_no_loss_through_the_bus_gives_the_offline_numbers(loss) -> None:
         assert r[k] == pytest.approx(ref[k], rel=0.01), k
 
 
-@pytest.mark.xfail(strict=True, reason="ControlStep.step passes its nominal dt (not meas.t - state.t) to the "
-                   "velocity filter and the observer, so a lost sample is integrated as 1 ms: 34.6° at 10 % "
-                   "loss vs 7.7° clean; with the real interval 7.6° (estimator/control_step.py, not ours)")
 def test_ten_percent_loss_costs_the_estimate_little(loss) -> None:
+    # ControlStep integrates the real interval since the last sample (2 ms after a lost frame)
     assert loss[0.10]["mean_direction_error_deg"] <= 1.25 * loss[0.0]["mean_direction_error_deg"]
 
 
