@@ -125,6 +125,8 @@ class DeviceClient:
         self._booting = False
         self._resync = False
         self._period_ns = int(round(period * 1e9))
+        #: [s] before the next sample is due, stop blocking and poll the bus (0: always block)
+        self.spin = 0.0
         # other frames
         self.brake_status: BrakeStatus | None = None
         self.truth: tuple[Vec3, int] | None = None
@@ -269,8 +271,17 @@ class DeviceClient:
         k0 = self.k
         end = pc() + timeout
         left = timeout
+        spin = self.spin
         while True:
-            msg = recv(left if left > 0.0 else 0.0)
+            if spin > 0.0 and self.arrival_ns:
+                # block only until shortly before the next sample is due, then poll: a thread
+                # woken from a blocking wait runs late and cold on these VMs (hybrid wait)
+                block = min(left, (self.arrival_ns + self._period_ns) * 1e-9 - spin - pc())
+                msg = recv(block) if block > 0.0 else None
+                while msg is None and pc() < end:
+                    msg = recv(0.0)
+            else:
+                msg = recv(left if left > 0.0 else 0.0)
             if msg is None:
                 return False
             if handle(msg):

@@ -48,7 +48,7 @@ _SCENE_KEYS = {
 }
 _SECTIONS = {
     "device": {"node_base", "encoder_bits", "firmware", "heartbeat_timeout", "gravity"},
-    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu"},
+    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu", "spin"},
     "velocity": {"filter", "q"},
     "observer": {"kind", "gain"},
     "scene": {"type"} | set().union(*_SCENE_KEYS.values()),
@@ -68,6 +68,7 @@ class DaemonConfig:
     dt: float = 1e-3  # [s], the device's sample period
     stale_limit: float = 0.010  # [s] without a fresh encoder sample -> brakes zero
     frame_timeout: float = 0.002  # [s] after the last frame before the timer fallback fires
+    spin: float = 0.0003  # [s] before the next frame is due, poll instead of blocking (0: block)
     budget: float | None = None  # [s] compute time that counts as an overrun (None: dt)
     status_every: float = 2.0  # [s], 0: no status lines
     rt_priority: int = 0  # SCHED_FIFO priority, 0: off
@@ -261,6 +262,8 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
             kw[k] = _number(lp[k], f"loop.{k}", positive=True)
     if "status_every" in lp:
         kw["status_every"] = _number(lp["status_every"], "loop.status_every", nonneg=True)
+    if "spin" in lp:
+        kw["spin"] = _number(lp["spin"], "loop.spin", nonneg=True)
     if "rt_priority" in lp:
         kw["rt_priority"] = _integer(lp["rt_priority"], "loop.rt_priority", 0, 99, " (0: off)")
     if "cpu" in lp:

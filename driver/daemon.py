@@ -109,6 +109,7 @@ class Daemon:
         self.bus = bus
         self.client = DeviceClient(bus, NodeIds(cfg.node_base), encoder_bits=cfg.encoder_bits,
                                    firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt)
+        self.client.spin = cfg.spin
         self.step = build_step(cfg, velocity)
         scn = cfg.scenario
         self.x_guess = scn.start if scn is not None else HOME

@@ -19,8 +19,10 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,24 +35,36 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority for the daemon's loop, the emulator and the hub "
                    "(default 0: off; refused -> normal priority)")
-    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the daemon's loop to CPU N")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin the daemon's loop to CPU N (and keep the hub and the emulator off it)")
+    p.add_argument("--hub", choices=("process", "emulator"), default="process",
+                   help="where the hub runs: its own process (default) or inside the emulator's "
+                        "(two processes, two hops fewer)")
+    p.add_argument("--spin", type=float, default=None, metavar="S",
+                   help="the daemon's loop.spin: poll instead of blocking this long before a frame is due")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
 
 
-def _spawn(args: list[str], rt_priority: int = 0) -> subprocess.Popen:
+def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) -> subprocess.Popen:
+    """A ``haptics`` child; with ``avoid_cpu`` it may run on every CPU but that one (the loop's)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
-    def fifo() -> None:  # runs in the child before exec; a refusal leaves it at normal priority
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-        except OSError:
-            pass
+    def setup() -> None:  # runs in the child before exec; a refusal leaves it as it was
+        if rt_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            except OSError:
+                pass
+        if avoid_cpu is not None:
+            others = os.sched_getaffinity(0) - {avoid_cpu}
+            if others:
+                os.sched_setaffinity(0, others)
 
     return subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=fifo if rt_priority else None)
+                            preexec_fn=setup if (rt_priority or avoid_cpu is not None) else None)
 
 
 def _stop(p: subprocess.Popen, timeout: float = 10.0) -> str:
@@ -73,19 +87,38 @@ def run(args: argparse.Namespace) -> dict:
     prio = args.rt_priority
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
     # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
-    hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0)
+    hub = None
     sim = None
     try:
-        assert hub.stdout is not None
-        line = hub.stdout.readline()
-        m = re.search(r"127\.0\.0\.1:(\d+)", line)
-        if not m:
-            raise RuntimeError(f"hub did not start: {line!r}{_stop(hub)}")
-        port = int(m.group(1))
+        if args.hub == "process":
+            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, args.cpu)
+            assert hub.stdout is not None
+            line = hub.stdout.readline()
+            m = re.search(r"127\.0\.0\.1:(\d+)", line)
+            if not m:
+                raise RuntimeError(f"hub did not start: {line!r}{_stop(hub)}")
+            port = int(m.group(1))
+        else:
+            with socket.socket() as so:  # a free port for the emulator's own hub
+                so.bind(("127.0.0.1", 0))
+                port = so.getsockname()[1]
         scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
         cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
                             "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
+                                     **({"spin": args.spin} if args.spin is not None else {}),
                                      **({"cpu": args.cpu} if args.cpu is not None else {})}})
+        hub_args = ["--start-hub"] if args.hub == "emulator" else []
+        if args.hub == "emulator":  # the emulator (and its hub) first; the daemon joins it
+            sim = _spawn(["sim", "--port", str(port), *hub_args, "--scenario", str(args.scenario),
+                          "--duration", str(args.duration + 60.0), "--status-every", "1"],
+                         max(prio - 1, 1) if prio else 0, args.cpu)
+            from driver.hub import hub_is_listening
+
+            end = time.monotonic() + 30.0
+            while not hub_is_listening(port, timeout=0.2):
+                if time.monotonic() > end or sim.poll() is not None:
+                    raise RuntimeError(f"the emulator's hub did not start{_stop(sim)}")
+                time.sleep(0.05)
         bus = open_bus(interface="socketcand", port=port)
         recorders = []
         if args.log_can:  # as `haptics daemon --log-can` does it on the hub: a child process
@@ -94,9 +127,10 @@ def run(args: argparse.Namespace) -> dict:
             recorders.append(LogProcess(["--interface", "socketcand", "--port", str(port)], args.log_can))
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True,
                         recorders=recorders)  # warms up here, before the device starts
-        sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
-                      "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                     max(prio - 1, 1) if prio else 0)
+        if sim is None:
+            sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
+                          "--duration", str(args.duration + 60.0), "--status-every", "1"],
+                         max(prio - 1, 1) if prio else 0, args.cpu)
         assert sim.stdout is not None
         for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
             if line.startswith("t="):
@@ -106,7 +140,8 @@ def run(args: argparse.Namespace) -> dict:
         summary = daemon.run(duration=args.duration)
     finally:
         sim_out = _stop(sim) if sim is not None else ""
-        _stop(hub)
+        if hub is not None:
+            _stop(hub)
     done = re.search(r"late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
     out = {
         "compute_us": summary["compute_us"],
