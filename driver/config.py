@@ -271,6 +271,8 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     dt = kw.get("dt", DaemonConfig.dt)
     if kw.get("stale_limit", DaemonConfig.stale_limit) < dt:
         raise _fail("loop.stale_limit", f"at least one period (loop.dt = {dt} s)", kw.get("stale_limit"))
+    if kw.get("spin", DaemonConfig.spin) >= dt:
+        raise _fail("loop.spin", f"less than one period (loop.dt = {dt} s)", kw.get("spin"))
     if kw.get("frame_timeout", DaemonConfig.frame_timeout) < dt:
         raise _fail("loop.frame_timeout", f"at least one period (loop.dt = {dt} s)", kw.get("frame_timeout"))
 
