@@ -20,6 +20,16 @@ def _plt():
     return plt
 
 
+def _save(fig, path: str | Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    return p
+
+
 def plot_loss(path: str | Path, loss: list[dict], offline: dict | None = None) -> Path:
     """(a) mean direction error vs loss rate; (b) direction error over time, clean vs worst loss."""
     plt = _plt()
@@ -44,11 +54,7 @@ def plot_loss(path: str | Path, loss: list[dict], offline: dict | None = None) -
     bx.set_title("(b) over the run")
     bx.grid(alpha=0.3)
     bx.legend(fontsize=8)
-    fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_kill(path: str | Path, kill: dict, window_ms: tuple[float, float] = (-30.0, 25.0)) -> Path:
@@ -71,11 +77,7 @@ def plot_kill(path: str | Path, kill: dict, window_ms: tuple[float, float] = (-3
     ax.set_title("Daemon killed: the brake node's 5 ms watchdog zeroes the currents")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_reboot(path: str | Path, reboot: dict, window_ms: tuple[float, float] = (-10.0, 40.0)) -> Path:
@@ -103,11 +105,7 @@ def plot_reboot(path: str | Path, reboot: dict, window_ms: tuple[float, float] =
     ax.set_title("Node reboot mid-run: commands ignored while the node boots, then accepted")
     ax.grid(alpha=0.3, axis="x")
     ax.legend(fontsize=7, loc="center right")
-    fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_spikes(path: str | Path, dup: dict) -> Path:
@@ -131,11 +129,7 @@ def plot_spikes(path: str | Path, dup: dict) -> Path:
     ax.set_title(f"ENCODER frames with {100 * dup['duplicate']:g} % duplicates and delay spikes")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def write_all(folder: str | Path, loss: list[dict] | None = None, offline: dict | None = None,
