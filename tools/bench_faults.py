@@ -482,6 +482,20 @@ def _daemon_probe(daemon) -> Callable[[], tuple]:
     return lambda: (c.counter if c.counter is not None else -1, c.arrival_ns)
 
 
+def _probed_daemon(port: int, scenario: int):
+    """(ProbeBus, Daemon) on the hub at ``port`` rendering ``scenario``, its sends probed."""
+    from driver.config import parse_config
+    from driver.daemon import Daemon
+    from driver.transport import open_bus
+
+    dcfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
+                         "loop": {"status_every": 0.0}, "device": {"heartbeat_timeout": 10.0}})
+    bus = ProbeBus(open_bus(interface="socketcand", port=port))
+    daemon = Daemon(bus, dcfg, status=None, owns_bus=True)
+    bus.extra = _daemon_probe(daemon)
+    return bus, daemon
+
+
 def _latest_before(times: np.ndarray, t: int) -> int:
     """Index of the last entry of sorted ``times`` at or before ``t`` (−1: none)."""
     return int(np.searchsorted(times, t, side="right")) - 1
@@ -549,20 +563,13 @@ def encoder_sequence(device_sent: list[tuple]) -> list[int]:
 def run_dup_delay(duration: float = 3.0, duplicate: float = 0.02, seed: int = 3,
                   spikes: Sequence[Spike] | None = None, scenario: int = 3) -> dict:
     """Real time: duplicates both ways + delay spikes on each link; counted and checked."""
-    from driver.config import parse_config
-    from driver.daemon import Daemon
-    from driver.transport import open_bus
 
     if spikes is None:  # one short (below the stale limit) and one long spike per link
         spikes = (Spike("tx", 0.8, 0.004, 0.006), Spike("rx", 1.3, 0.004, 0.006),
                   Spike("tx", 1.8, 0.030, 0.040), Spike("rx", 2.3, 0.030, 0.040))
     cfg = FaultConfig(seed=seed, tx=LinkFaults(duplicate=duplicate), rx=LinkFaults(duplicate=duplicate))
     with HubProcess() as hub:
-        dcfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
-                             "loop": {"status_every": 0.0}, "device": {"heartbeat_timeout": 10.0}})
-        bus = ProbeBus(open_bus(interface="socketcand", port=hub.port))
-        daemon = Daemon(bus, dcfg, status=None, owns_bus=True)
-        bus.extra = _daemon_probe(daemon)
+        bus, daemon = _probed_daemon(hub.port, scenario)
         dev = Device(hub.port, scenario, cfg, tuple(spikes), duration).start()
         try:
             dev.go()
@@ -743,18 +750,11 @@ def answered_post_reboot(host_sent: list[tuple], device_sent: list[tuple], t_reb
 
 def run_reboot(at: float = 1.0, node: str = "both", duration: float = 2.0, scenario: int = 3) -> dict:
     """A reboot of ``node`` at ``at`` s; the daemon's noticing and resynchronisation, timed."""
-    from driver.config import parse_config
-    from driver.daemon import Daemon
     from driver.telemetry import FLAG_RESYNC
-    from driver.transport import open_bus
 
     cfg = FaultConfig(reboot=RebootFaults(at=(at,), node=node))
     with HubProcess() as hub:
-        dcfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
-                             "loop": {"status_every": 0.0}, "device": {"heartbeat_timeout": 10.0}})
-        bus = ProbeBus(open_bus(interface="socketcand", port=hub.port))
-        daemon = Daemon(bus, dcfg, status=None, owns_bus=True)
-        bus.extra = _daemon_probe(daemon)
+        bus, daemon = _probed_daemon(hub.port, scenario)
         dev = Device(hub.port, scenario, cfg, (), duration).start()
         try:
             dev.go()

@@ -25,6 +25,8 @@ import sys
 import time
 from pathlib import Path
 
+from tools.children import stop_child
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -67,17 +69,6 @@ def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) 
                             preexec_fn=setup if (rt_priority or avoid_cpu is not None) else None)
 
 
-def _stop(p: subprocess.Popen, timeout: float = 10.0) -> str:
-    if p.poll() is None:
-        p.terminate()
-    try:
-        out, _ = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, _ = p.communicate()
-    return out or ""
-
-
 def run(args: argparse.Namespace) -> dict:
     from driver.config import parse_config
     from driver.daemon import Daemon
@@ -96,7 +87,7 @@ def run(args: argparse.Namespace) -> dict:
             line = hub.stdout.readline()
             m = re.search(r"127\.0\.0\.1:(\d+)", line)
             if not m:
-                raise RuntimeError(f"hub did not start: {line!r}{_stop(hub)}")
+                raise RuntimeError(f"hub did not start: {line!r}{stop_child(hub)}")
             port = int(m.group(1))
         else:
             with socket.socket() as so:  # a free port for the emulator's own hub
@@ -117,7 +108,7 @@ def run(args: argparse.Namespace) -> dict:
             end = time.monotonic() + 30.0
             while not hub_is_listening(port, timeout=0.2):
                 if time.monotonic() > end or sim.poll() is not None:
-                    raise RuntimeError(f"the emulator's hub did not start{_stop(sim)}")
+                    raise RuntimeError(f"the emulator's hub did not start{stop_child(sim)}")
                 time.sleep(0.05)
         bus = open_bus(interface="socketcand", port=port)
         recorders = []
@@ -139,9 +130,9 @@ def run(args: argparse.Namespace) -> dict:
             raise RuntimeError("the emulator exited before running")
         summary = daemon.run(duration=args.duration)
     finally:
-        sim_out = _stop(sim) if sim is not None else ""
+        sim_out = stop_child(sim) if sim is not None else ""
         if hub is not None:
-            _stop(hub)
+            stop_child(hub)
     done = re.search(r"late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
     out = {
         "compute_us": summary["compute_us"],

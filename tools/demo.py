@@ -38,6 +38,7 @@ from driver.hub import DEFAULT_PORT, hub_is_listening
 from driver.transport import open_bus
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios
+from tools.children import stop_child
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
@@ -71,19 +72,6 @@ def _wait_listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) ->
             raise RuntimeError(f"the hub exited with status {proc.returncode}: {proc.stdout.read()}")
         time.sleep(0.05)
     raise RuntimeError(f"no hub listening on 127.0.0.1:{port} after {timeout:.0f} s")
-
-
-def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGINT, timeout: float = 20.0) -> str:
-    if proc is None:
-        return ""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
 
 
 def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, bar: tqdm, env: dict) -> dict:
@@ -121,7 +109,7 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
     finally:
         done.set()
         th.join()
-        sim_out = _stop(sim, signal.SIGTERM)
+        sim_out = stop_child(sim, signal.SIGTERM, timeout=20.0)
     if sim.returncode not in (0, -signal.SIGTERM):
         raise RuntimeError(f"the emulator for S{sid} failed (status {sim.returncode}):\n{sim_out}")
     with np.load(out / f"telemetry_S{sid}.npz") as z:
@@ -186,8 +174,8 @@ def run(args) -> int:
         print(f"haptics demo: error: {err}", file=sys.stderr)
         return 1
     finally:
-        log_out = _stop(logger)
-        _stop(hub)
+        log_out = stop_child(logger, signal.SIGINT, timeout=20.0)
+        stop_child(hub, signal.SIGINT, timeout=20.0)
     print(format_rows(rows))
     wall = time.perf_counter() - t_start
     doc = {"rows": rows, "wall_s": wall, "bus": f"socketcand 127.0.0.1:{args.port} vcan0",
