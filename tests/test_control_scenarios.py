@@ -10,7 +10,8 @@ from estimator.metrics import table3
 from estimator.observers import MomentumObserver, StillJointGuard
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
-from tools.runner import ESTIMATORS, run_scenario
+from tools.runner import OBSERVERS as ESTIMATORS  # the paper's observers, ideal sensing
+from tools.runner import run_scenario
 
 S = paper_scenarios()
 

@@ -24,6 +24,7 @@ from estimator import mat3
 from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation
 from estimator.hysteresis import LinearBrakeMap, calibrate
+from estimator.jump_kf import JumpKF
 from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
@@ -34,7 +35,10 @@ from firmware_sim.encoder_node import quantise, to_wire
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
 
-ESTIMATORS = ("ndo", "ndo_best", "momentum")
+#: the paper's observers (fed θ̇: true, or from the Kalman velocity filter) and the model-based
+#: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
+OBSERVERS = ("ndo", "ndo_best", "momentum")
+ESTIMATORS = (*OBSERVERS, "jkf", "jkf_rate")
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
         "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat")
 
@@ -70,7 +74,9 @@ class RunResult:
         return float(self.scenario.duration / self.wall_s)
 
 
-def observer_for(scn: Scenario, estimator: str, params: DeviceParams):
+def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int = 24):
+    """The estimator's observer; ``bits``: the encoder resolution a joint-state estimator
+    (``jkf``, ``jkf_rate``: estimator.jump_kf) is built for (24: ideal angles)."""
     g = scn.observer
     if estimator == "ndo":
         return make_observer("ndo", g.ndo_gain, params.c_d)
@@ -78,6 +84,10 @@ def observer_for(scn: Scenario, estimator: str, params: DeviceParams):
         return make_observer("ndo", g.ndo_best_gain, params.c_d)
     if estimator == "momentum":
         return make_observer("momentum", g.momentum_gain, params.c_d)
+    if estimator == "jkf":
+        return JumpKF.steady(params.c_d, bits, scn.dt)
+    if estimator == "jkf_rate":
+        return JumpKF.tracking(params.c_d, bits, scn.dt)
     raise ValueError(f"unknown estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
 
 
@@ -121,14 +131,14 @@ def run_scenario(
     sensing: Sensing | None = None,
 ) -> RunResult:
     params = params or scenario_params(scn)
-    obs = observer or observer_for(scn, estimator, params)
+    sensing = sensing or Sensing()
+    obs = observer or observer_for(scn, estimator, params, 24 if sensing.ideal else sensing.encoder_bits)
     dt = scn.dt
     n = int(round(scn.duration / dt))  # samples at t = 0, dt, …, duration − dt
     plant = Plant(params, scn.start, substeps=scn.plant_substeps)
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
     controlled = not scn.desired.is_zero
-    sensing = sensing or Sensing()
     # a joint-state estimator (observer with rate(), e.g. the augmented Kalman filter) estimates θ̇ itself
     velocity = None if hasattr(obs, "rate") else sensing.velocity_filter(dt)
     read = None if sensing.ideal else encoder_reading(sensing)

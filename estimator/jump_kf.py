@@ -1,0 +1,212 @@
+"""Augmented Kalman filter with jump detection: the model-based estimator for encoder sensing.
+
+The augmented filter (``estimator.augmented_kf``: z = [θ, θ̇, d], d = τ_in a slow random walk,
+the device model and the commanded brake torque as the process) is accurate while the user's
+torque varies slowly, but a slow random walk follows a sudden change (a square-wave edge, a joint
+that sticks) only over many samples. A fast random walk follows edges but passes the encoder
+noise through. This filter keeps the slow one and adds a generalized likelihood ratio (GLR) test
+for an abrupt change ν in d (Willsky & Jones, 1976): for every candidate change time j in the
+last ``window`` samples it propagates the change's signature through the filter,
+
+    Φ_k = F_k Φ_{k−1} (Φ_j = F_j E),     J⁻_k = F_k J_{k−1},     ρ_k = H (Φ_k − J⁻_k),
+    J_k = J⁻_k + K_k ρ_k,                b_j += ρ_kᵀ S_k⁻¹ r_k,   C_j += ρ_kᵀ S_k⁻¹ ρ_k,
+
+(r_k, S_k, K_k the innovation, its covariance and the gain; E picks d) and the log-likelihood
+ratio ℓ_j = b_jᵀ C_j⁻¹ b_j. When max_j ℓ_j exceeds the χ²(3) threshold of the false-alarm
+probability ``alpha`` per sample, the change is estimated ν̂ = C⁻¹ b, the state corrected with
+everything learnt since j, z += (Φ − J) ν̂, its covariance widened by (Φ − J) C⁻¹ (Φ − J)ᵀ, and
+the candidates restarted. So the filter averages as long as the data allow and re-estimates
+from the samples after a change as soon as they show one.
+
+Two torque models, each with one noise rule for every scenario and resolution (R scales with the
+encoder, nothing else does):
+
+* ``jkf`` (``order=1``, :meth:`JumpKF.steady`): d a random walk, q_d = (2π f_u τ_u)² with
+  f_u = 5 Hz, τ_u = 30 µN·m — the filter averages over a few hundred samples while the force holds
+  and leaves every change to the GLR: for piecewise-steady forces (square waves, holding);
+* ``jkf_rate`` (``order=2``, :meth:`JumpKF.tracking`): [d, ḋ] with ḋ a random walk whose
+  density w³ (w τ_u)², w = 2π f_u, f_u = 5 Hz, τ_u = 1 mN·m, lets the torque's rate change by
+  w² τ_u within 1/w: for smoothly varying forces (the paper's 3.5 Hz inputs);
+* both: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
+  (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch), alpha = 1e-4 (one false alarm per
+  10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ), window 12 samples (the
+  detection delay seen at 12 bits is ≤ 4 samples).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from scipy.stats import chi2
+
+from . import mat3
+from ._jit import njit
+from .dynamics import JointTerms
+
+
+class JumpKFState(NamedTuple):
+    z: np.ndarray  # (9,) [θ (rad), θ̇ (rad/s), d (N·m)]
+    P: np.ndarray  # (9, 9)
+    Phi: np.ndarray  # (L, 9, 3) change signature on the state, per candidate
+    J: np.ndarray  # (L, 9, 3) the filter's response to it
+    b: np.ndarray  # (L, 3)
+    C: np.ndarray  # (L, 3, 3)
+    age: np.ndarray  # (L,) samples since the candidate's change time; −1: unused
+    jumps: int  # changes detected so far
+
+
+@njit
+def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thresh):
+    n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
+    L = age.shape[0]
+    f = np.empty(3)
+    for i in range(3):
+        f[i] = tau_a[i] + z[6 + i] - Cqd[i] - G[i]
+    a = Mi @ f
+    zp = z.copy()
+    for i in range(3):
+        zp[i] = z[i] + dt * z[3 + i] + 0.5 * dt * dt * a[i]
+        zp[3 + i] = z[3 + i] + dt * a[i]
+        if n == 12:
+            zp[6 + i] = z[6 + i] + dt * z[9 + i]
+    F = np.eye(n)
+    for i in range(3):
+        F[i, 3 + i] = dt
+        for j in range(3):
+            F[i, 6 + j] = 0.5 * dt * dt * Mi[i, j]
+            F[3 + i, 6 + j] = dt * Mi[i, j]
+            F[3 + i, 3 + j] -= dt * Mi[i, j] * cd
+        if n == 12:
+            F[6 + i, 9 + i] = dt
+    Pp = F @ P @ F.T + Q
+    S = Pp[0:3, 0:3] + R
+    Si = np.linalg.inv(S)
+    K = np.ascontiguousarray(Pp[:, 0:3]) @ Si
+    r = y - zp[0:3]
+    zn = zp + K @ r
+    IKH = np.eye(n)
+    IKH[:, 0:3] -= K
+    Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
+    # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step)
+    Phi2 = np.empty_like(Phi)
+    J2 = np.empty_like(Jm)
+    b2 = b.copy()
+    C2 = Cm.copy()
+    age2 = age.copy()
+    slot, oldest = 0, -1  # the first unused slot, else the oldest candidate's
+    for s in range(L):
+        if age2[s] < 0:
+            slot = s
+            break
+        if age2[s] > oldest:
+            slot, oldest = s, age2[s]
+    Sir = Si @ r
+    best, best_s = 0.0, -1
+    for s in range(L):
+        if s == slot:
+            ph = np.zeros((n, 3))
+            for i in range(n):
+                for j in range(3):
+                    ph[i, j] = F[i, 6 + j]
+            jp = np.zeros((n, 3))
+            b2[s, :] = 0.0
+            C2[s, :, :] = 0.0
+            age2[s] = 0
+        elif age2[s] >= 0:
+            ph = F @ Phi[s]
+            jp = F @ Jm[s]
+            age2[s] += 1
+        else:
+            Phi2[s] = 0.0
+            J2[s] = 0.0
+            continue
+        rho = np.ascontiguousarray((ph - jp)[0:3, :])
+        Js = jp + K @ rho
+        Phi2[s] = ph
+        J2[s] = Js
+        b2[s] += rho.T @ Sir
+        C2[s] += rho.T @ Si @ rho
+        ell = b2[s] @ np.linalg.solve(C2[s], b2[s])
+        if ell > best:
+            best, best_s = ell, s
+    jumped = False
+    if best > thresh:
+        Ci = np.linalg.inv(C2[best_s])
+        nu = Ci @ b2[best_s]
+        D = Phi2[best_s] - J2[best_s]
+        zn = zn + D @ nu
+        Pn = Pn + D @ Ci @ D.T
+        age2[:] = -1
+        jumped = True
+    return zn, Pn, Phi2, J2, b2, C2, age2, jumped
+
+
+class JumpKF:
+    """Joint angle, rate and user torque from encoder angles, with change detection (module docstring)."""
+
+    def __init__(self, c_d: float, dt: float = 1e-3, bits: int = 14, f_u: float = 5.0,
+                 tau_u: float = 3e-5, a_m: float = 10.0, alpha: float = 1e-4, window: int = 12,
+                 order: int = 1) -> None:
+        if not (dt > 0 and bits > 0 and f_u > 0 and tau_u > 0 and a_m >= 0 and 0 < alpha < 1
+                and window >= 1 and order in (1, 2)):
+            raise ValueError("JumpKF: dt, bits, f_u, tau_u must be > 0, a_m ≥ 0, 0 < alpha < 1, "
+                             "window ≥ 1, order 1 or 2")
+        self.c_d = float(c_d)
+        self.dt = float(dt)
+        self.bits = int(bits)
+        lsb = 2.0 * math.pi / 2.0**bits
+        self.R = np.eye(3) * lsb * lsb / 12.0
+        self.q_d = (2.0 * math.pi * f_u * tau_u) ** 2  # order 1 only
+        self.n = n = 6 + 3 * order
+        w = 2.0 * math.pi * f_u
+        Q = np.zeros((n, n))
+        Q[3:6, 3:6] = np.eye(3) * (a_m * dt) ** 2
+        if order == 1:
+            Q[6:9, 6:9] = np.eye(3) * self.q_d * dt
+        else:  # ḋ a random walk: the torque's rate changes by w² τ_u within 1/w
+            qr = w**3 * (w * tau_u) ** 2
+            Q[6:9, 6:9] = np.eye(3) * qr * dt**3 / 3.0
+            Q[6:9, 9:12] = Q[9:12, 6:9] = np.eye(3) * qr * dt**2 / 2.0
+            Q[9:12, 9:12] = np.eye(3) * qr * dt
+        self.Q = Q
+        self.window = int(window)
+        self.threshold = float(chi2.isf(alpha, 3))
+        self.order = int(order)
+        self.name = "jkf" if order == 1 else "jkf_rate"
+        self.gain = tau_u  # the rule's torque scale, reported as the estimator's tuning knob
+
+    @classmethod
+    def steady(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
+        """``jkf``: random-walk torque, for piecewise-steady forces (module docstring)."""
+        return cls(c_d, dt, bits, tau_u=3e-5, order=1)
+
+    @classmethod
+    def tracking(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
+        """``jkf_rate``: torque and its rate, for smoothly varying forces (module docstring)."""
+        return cls(c_d, dt, bits, tau_u=1e-3, order=2)
+
+    def init(self, terms: JointTerms) -> JumpKFState:
+        n = self.n
+        z = np.zeros(n)
+        z[0:3] = terms.theta
+        P = np.diag([self.R[0, 0]] * 3 + [1.0] * 3 + [0.05**2] * 3 + [1.0] * (n - 9))
+        L = self.window
+        return JumpKFState(z, P, np.zeros((L, n, 3)), np.zeros((L, n, 3)), np.zeros((L, 3)),
+                           np.zeros((L, 3, 3)), -np.ones(L, dtype=np.int64), 0)
+
+    def step(self, state: JumpKFState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+             ) -> tuple[JumpKFState, mat3.Vec3]:
+        Mi = np.array(mat3.inv(terms.M)).reshape(3, 3)
+        z, P, Phi, J, b, C, age, jumped = _kernel(
+            state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
+            np.asarray(terms.theta, dtype=float), Mi, np.asarray(terms.Cqd), np.asarray(terms.G),
+            np.asarray(tau_a, dtype=float), self.c_d, dt, self.Q, self.R, self.threshold)
+        new = JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped))
+        return new, (float(z[6]), float(z[7]), float(z[8]))
+
+    @staticmethod
+    def rate(state: JumpKFState) -> mat3.Vec3:
+        z = state.z
+        return (float(z[3]), float(z[4]), float(z[5]))
