@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.force_approx import NORMAL_WEIGHT
+from estimator.jump_kf import STEADY_SCALE, TRACKING_SCALE, JumpKF
 from estimator.observers import make_observer as _make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
@@ -36,7 +37,7 @@ class ConfigError(ValueError):
     """A daemon configuration key or value is invalid; the message names the key."""
 
 
-OBSERVERS = ("ndo", "ndo_best", "momentum")
+OBSERVERS = ("ndo", "ndo_best", "momentum", "jkf", "jkf_rate")  # jkf*: estimator/jump_kf.py
 FILTERS = ("kalman", "difference")
 SCENES = ("none", "profile", "wall", "sphere", "viscous")
 _SCENE_KEYS = {
@@ -111,6 +112,8 @@ class DaemonConfig:
         return base if gravity else base.without_gravity()
 
     def gain(self) -> float:
+        if self.observer in ("jkf", "jkf_rate"):  # fixed rules, no gain (the rule's input scale)
+            return STEADY_SCALE if self.observer == "jkf" else TRACKING_SCALE
         if self.observer_gain is not None:
             return self.observer_gain
         scn = self.scenario
@@ -286,6 +289,9 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     if "kind" in o:
         kw["observer"] = _choice(o["kind"], "observer.kind", OBSERVERS)
     if "gain" in o:
+        if kw.get("observer") in ("jkf", "jkf_rate"):
+            raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (its noise rule "
+                              "is fixed, estimator/jump_kf.py); remove the key")
         kw["observer_gain"] = _number(o["gain"], "observer.gain", positive=True)
 
     kw["scene"] = _scene(_section(doc, "scene"))
@@ -340,6 +346,12 @@ def make_scene(cfg: DaemonConfig):
 
 
 def make_observer(cfg: DaemonConfig, params: DeviceParams):
+    """The configured observer; ``jkf``/``jkf_rate`` are joint-state estimators built for the
+    device's encoder resolution (they estimate θ̇ themselves: no velocity filter then)."""
+    if cfg.observer == "jkf":
+        return JumpKF.steady(params.c_d, cfg.encoder_bits, cfg.dt)
+    if cfg.observer == "jkf_rate":
+        return JumpKF.tracking(params.c_d, cfg.encoder_bits, cfg.dt)
     kind = "ndo" if cfg.observer == "ndo_best" else cfg.observer
     return _make_observer(kind, cfg.gain(), params.c_d)
 

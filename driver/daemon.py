@@ -86,6 +86,8 @@ def build_step(cfg: DaemonConfig, velocity=None) -> ControlStep:
     params = cfg.params()
     obs = make_observer(cfg, params)
     vel = make_velocity(cfg) if velocity is None else velocity
+    if hasattr(obs, "rate"):  # a joint-state estimator (jkf) estimates θ̇ from the angles itself
+        vel = None
     if not cfg.controlled:
         return ControlStep(params, obs, dt=cfg.dt, velocity=vel)
     return ControlStep(params, obs, dt=cfg.dt, velocity=vel, controller=ForceApproximation(params, dt=cfg.dt),

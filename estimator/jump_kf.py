@@ -1,6 +1,6 @@
 """Augmented Kalman filter with jump detection: the model-based estimator for encoder sensing.
 
-The augmented filter (``estimator.augmented_kf``: z = [θ, θ̇, d], d = τ_in a slow random walk,
+The augmented filter (``estimator.augmented_kf``: z = [θ, θ̇, d], d the user's input, a slow random walk,
 the device model and the commanded brake torque as the process) is accurate while the user's
 torque varies slowly, but a slow random walk follows a sudden change (a square-wave edge, a joint
 that sticks) only over many samples. A fast random walk follows edges but passes the encoder
@@ -18,15 +18,18 @@ everything learnt since j, z += (Φ − J) ν̂, its covariance widened by (Φ �
 the candidates restarted. So the filter averages as long as the data allow and re-estimates
 from the samples after a change as soon as they show one.
 
-Two torque models, each with one noise rule for every scenario and resolution (R scales with the
-encoder, nothing else does):
+Two models of the user's input, each with one noise rule for every scenario and resolution (R
+scales with the encoder, nothing else does):
 
-* ``jkf`` (``order=1``, :meth:`JumpKF.steady`): d a random walk, q_d = (2π f_u τ_u)² with
-  f_u = 5 Hz, τ_u = 30 µN·m — the filter averages over a few hundred samples while the force holds
-  and leaves every change to the GLR: for piecewise-steady forces (square waves, holding);
-* ``jkf_rate`` (``order=2``, :meth:`JumpKF.tracking`): [d, ḋ] with ḋ a random walk whose
-  density w³ (w τ_u)², w = 2π f_u, f_u = 5 Hz, τ_u = 1 mN·m, lets the torque's rate change by
-  w² τ_u within 1/w: for smoothly varying forces (the paper's 3.5 Hz inputs);
+* ``jkf`` (:meth:`JumpKF.steady`, ``order=1, space="task"``): the state is the hand FORCE F
+  (τ_in = J⁻ᵀ F), a random walk with density (2π f_u F_u)², f_u = 5 Hz, F_u = 0.3 mN: the filter
+  averages over hundreds of samples while the hand holds its force — a constant force stays
+  constant as the pose, and with it J, changes — and leaves every change to the GLR: for
+  piecewise-steady forces (square waves, holding);
+* ``jkf_rate`` (:meth:`JumpKF.tracking`, ``order=2, space="joint"``): the state is the joint
+  torque d and its rate ḋ, ḋ a random walk with density w³ (w τ_u)², w = 2π f_u, f_u = 5 Hz,
+  τ_u = 1 mN·m — the torque's rate may change by w² τ_u within 1/w: for smoothly varying forces
+  (the paper's 3.5 Hz inputs);
 * both: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
   (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch), alpha = 1e-4 (one false alarm per
   10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ), window 12 samples (the
@@ -58,13 +61,15 @@ class JumpKFState(NamedTuple):
 
 
 @njit
-def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thresh):
+def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, thresh):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
+    tau_u = B @ z[6:9]  # the user's joint torque from the force state
     f = np.empty(3)
     for i in range(3):
-        f[i] = tau_a[i] + z[6 + i] - Cqd[i] - G[i]
+        f[i] = tau_a[i] + tau_u[i] - Cqd[i] - G[i]
     a = Mi @ f
+    MB = Mi @ B
     zp = z.copy()
     for i in range(3):
         zp[i] = z[i] + dt * z[3 + i] + 0.5 * dt * dt * a[i]
@@ -75,8 +80,8 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thres
     for i in range(3):
         F[i, 3 + i] = dt
         for j in range(3):
-            F[i, 6 + j] = 0.5 * dt * dt * Mi[i, j]
-            F[3 + i, 6 + j] = dt * Mi[i, j]
+            F[i, 6 + j] = 0.5 * dt * dt * MB[i, j]
+            F[3 + i, 6 + j] = dt * MB[i, j]
             F[3 + i, 3 + j] -= dt * Mi[i, j] * cd
         if n == 12:
             F[6 + i, 9 + i] = dt
@@ -89,9 +94,10 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thres
     IKH = np.eye(n)
     IKH[:, 0:3] -= K
     Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
-    # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step)
-    Phi2 = np.empty_like(Phi)
-    J2 = np.empty_like(Jm)
+    # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step).
+    # Explicit loops, no temporaries: L candidates × (n×n×3) products per cycle.
+    Phi2 = np.zeros_like(Phi)
+    J2 = np.zeros_like(Jm)
     b2 = b.copy()
     C2 = Cm.copy()
     age2 = age.copy()
@@ -103,31 +109,57 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thres
         if age2[s] > oldest:
             slot, oldest = s, age2[s]
     Sir = Si @ r
+    rho = np.empty((3, 3))
+    SiR = np.empty((3, 3))
     best, best_s = 0.0, -1
     for s in range(L):
         if s == slot:
-            ph = np.zeros((n, 3))
             for i in range(n):
                 for j in range(3):
-                    ph[i, j] = F[i, 6 + j]
-            jp = np.zeros((n, 3))
+                    Phi2[s, i, j] = F[i, 6 + j]
             b2[s, :] = 0.0
             C2[s, :, :] = 0.0
             age2[s] = 0
         elif age2[s] >= 0:
-            ph = F @ Phi[s]
-            jp = F @ Jm[s]
+            for i in range(n):
+                for j in range(3):
+                    acc_p = 0.0
+                    acc_j = 0.0
+                    for m in range(n):
+                        f_im = F[i, m]
+                        if f_im != 0.0:
+                            acc_p += f_im * Phi[s, m, j]
+                            acc_j += f_im * Jm[s, m, j]
+                    Phi2[s, i, j] = acc_p
+                    J2[s, i, j] = acc_j  # J⁻ for now
             age2[s] += 1
         else:
-            Phi2[s] = 0.0
-            J2[s] = 0.0
             continue
-        rho = np.ascontiguousarray((ph - jp)[0:3, :])
-        Js = jp + K @ rho
-        Phi2[s] = ph
-        J2[s] = Js
-        b2[s] += rho.T @ Sir
-        C2[s] += rho.T @ Si @ rho
+        for i in range(3):
+            for j in range(3):
+                rho[i, j] = Phi2[s, i, j] - J2[s, i, j]
+        for i in range(n):
+            for j in range(3):
+                acc = 0.0
+                for m in range(3):
+                    acc += K[i, m] * rho[m, j]
+                J2[s, i, j] += acc
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for m in range(3):
+                    acc += Si[i, m] * rho[m, j]
+                SiR[i, j] = acc
+        for j in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += rho[m, j] * Sir[m]
+            b2[s, j] += acc
+            for jj in range(3):
+                acc = 0.0
+                for m in range(3):
+                    acc += rho[m, j] * SiR[m, jj]
+                C2[s, j, jj] += acc
         ell = b2[s] @ np.linalg.solve(C2[s], b2[s])
         if ell > best:
             best, best_s = ell, s
@@ -143,12 +175,20 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, Cqd, G, tau_a, cd, dt, Q, R, thres
     return zn, Pn, Phi2, J2, b2, C2, age2, jumped
 
 
+#: the rules' input scales: F_u [N] of jkf (task-space force), τ_u [N·m] of jkf_rate (joint torque)
+STEADY_SCALE = 3e-4
+TRACKING_SCALE = 1e-3
+
+
 class JumpKF:
     """Joint angle, rate and user torque from encoder angles, with change detection (module docstring)."""
 
     def __init__(self, c_d: float, dt: float = 1e-3, bits: int = 14, f_u: float = 5.0,
                  tau_u: float = 3e-5, a_m: float = 10.0, alpha: float = 1e-4, window: int = 12,
-                 order: int = 1) -> None:
+                 order: int = 1, space: str = "task") -> None:
+        if space not in ("task", "joint"):
+            raise ValueError(f"JumpKF: space must be 'task' or 'joint', got {space!r}")
+        self.space = space
         if not (dt > 0 and bits > 0 and f_u > 0 and tau_u > 0 and a_m >= 0 and 0 < alpha < 1
                 and window >= 1 and order in (1, 2)):
             raise ValueError("JumpKF: dt, bits, f_u, tau_u must be > 0, a_m ≥ 0, 0 < alpha < 1, "
@@ -180,18 +220,20 @@ class JumpKF:
     @classmethod
     def steady(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
         """``jkf``: random-walk torque, for piecewise-steady forces (module docstring)."""
-        return cls(c_d, dt, bits, tau_u=3e-5, order=1)
+        return cls(c_d, dt, bits, tau_u=STEADY_SCALE, order=1, space="task")
 
     @classmethod
     def tracking(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
         """``jkf_rate``: torque and its rate, for smoothly varying forces (module docstring)."""
-        return cls(c_d, dt, bits, tau_u=1e-3, order=2)
+        return cls(c_d, dt, bits, tau_u=TRACKING_SCALE, order=2, space="joint")
 
     def init(self, terms: JointTerms) -> JumpKFState:
         n = self.n
         z = np.zeros(n)
         z[0:3] = terms.theta
-        P = np.diag([self.R[0, 0]] * 3 + [1.0] * 3 + [0.05**2] * 3 + [1.0] * (n - 9))
+        # prior: at rest, |τ_in| ≲ 0.05 N·m, i.e. |F| ≲ 2 N on the ~25 mm lever of the home pose
+        p_in = 2.0**2 if self.space == "task" else 0.05**2
+        P = np.diag([self.R[0, 0]] * 3 + [1.0] * 3 + [p_in] * 3 + [1.0] * (n - 9))
         L = self.window
         return JumpKFState(z, P, np.zeros((L, n, 3)), np.zeros((L, n, 3)), np.zeros((L, 3)),
                            np.zeros((L, 3, 3)), -np.ones(L, dtype=np.int64), 0)
@@ -199,12 +241,14 @@ class JumpKF:
     def step(self, state: JumpKFState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[JumpKFState, mat3.Vec3]:
         Mi = np.array(mat3.inv(terms.M)).reshape(3, 3)
+        B = np.array(terms.Jinv).reshape(3, 3).T if self.space == "task" else np.eye(3)
         z, P, Phi, J, b, C, age, jumped = _kernel(
             state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
-            np.asarray(terms.theta, dtype=float), Mi, np.asarray(terms.Cqd), np.asarray(terms.G),
+            np.asarray(terms.theta, dtype=float), Mi, B, np.asarray(terms.Cqd), np.asarray(terms.G),
             np.asarray(tau_a, dtype=float), self.c_d, dt, self.Q, self.R, self.threshold)
         new = JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped))
-        return new, (float(z[6]), float(z[7]), float(z[8]))
+        tau = B @ z[6:9]
+        return new, (float(tau[0]), float(tau[1]), float(tau[2]))
 
     @staticmethod
     def rate(state: JumpKFState) -> mat3.Vec3:

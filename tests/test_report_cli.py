@@ -12,12 +12,14 @@ def test_report_json_contract_and_plots(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["realtime_factor"] > 0
     rows = doc["rows"]
-    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum"]
+    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum", "jkf", "jkf_rate"]
     for r in rows:
         assert r["scenario"] == 1 and r["gain"] > 0
         for k in ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct"):
             assert r[k] >= 0 and k in r["paper"] and k in r["edges_excluded"]
         assert r["edges_excluded"]["mean_direction_error_deg"] <= r["mean_direction_error_deg"]
+        b = r["edge_bound"]  # ideal sensing: only each edge's own sample is unseen
+        assert b["delays"] == [1] * 5 and b["mean_direction_error_deg"] <= r["mean_direction_error_deg"]
     assert (tmp_path / "p" / "scenario_1.png").stat().st_size > 10_000
     text = capsys.readouterr().out
     assert "1.46" in text and "momentum" in text  # the paper's value is printed beside ours

@@ -21,6 +21,7 @@ BENCHES = {
     "controller": ("tools.bench_controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
     "brake": ("firmware_sim.brake:bench_brake", "Preisach brake and host compensator, µs per 1 ms sample"),
     "kalman": ("tools.bench_kalman:run", "Kalman velocity filter vs filterpy per cycle; --tune: the q rule"),
+    "estimator": ("tools.bench_estimator:run", "jkf, jkf_rate estimators per cycle (≤ 100 µs p99)"),
     "loop": ("tools.bench_loop:run", "control daemon in real time vs the emulator in another process"),
     "faults": ("tools.bench_faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
 }

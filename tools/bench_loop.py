@@ -9,7 +9,11 @@ timing statistics (driver/timing.py)::
      lateness, the machine's load average before and after}
 
 Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 100 µs, overruns
-≤ 0.1 % (goals 150 µs, 50 µs, 0.01 %). The jitter is what the daemon sees: the emulator's
+≤ 0.1 % (goals 150 µs, 50 µs, 0.01 %). First, ``--floor`` seconds of the machine-floor probe
+(tools/machine_floor.py: a do-nothing 1 kHz loop with a 50 µs workload, same definitions, and the
+stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself misses a target
+(``"machine_floor_meets_targets": false``), no program on this machine can meet it at that time.
+The jitter is what the daemon sees: the emulator's
 wall-clock lateness plus two TCP hops through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
 """
@@ -44,6 +48,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                         "(two processes, two hops fewer)")
     p.add_argument("--spin", type=float, default=None, metavar="S",
                    help="the daemon's loop.spin: poll instead of blocking this long before a frame is due")
+    p.add_argument("--floor", type=float, default=5.0, metavar="S",
+                   help="seconds of the machine-floor probe run first (tools/machine_floor.py; 0: skip)")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
@@ -69,12 +75,22 @@ def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) 
                             preexec_fn=setup if (rt_priority or avoid_cpu is not None) else None)
 
 
+def _meets(t: dict) -> bool:
+    return (t["compute_us"]["p99"] <= 200 and t["period_jitter_us"]["p99"] <= 100
+            and t["overrun_pct"] <= 0.1)
+
+
 def run(args: argparse.Namespace) -> dict:
     from driver.config import parse_config
     from driver.daemon import Daemon
     from driver.transport import open_bus
 
     load_before = os.getloadavg()
+    floor = None
+    if args.floor > 0:  # the same machine, the same minute, nothing else running yet
+        from tools.machine_floor import probe
+
+        floor = probe(args.floor)
     prio = args.rt_priority
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
     # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
@@ -153,5 +169,9 @@ def run(args: argparse.Namespace) -> dict:
         "loadavg_before": load_before,
         "loadavg_after": os.getloadavg(),
         "targets": {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1},
+        "machine_floor": floor,
     }
+    out["targets_met"] = _meets(out)
+    if floor is not None:
+        out["machine_floor_meets_targets"] = _meets(floor)
     return out

@@ -4,14 +4,19 @@ Sensing is ideal by default (true θ, θ̇ at 1 kHz, as in the paper). ``--sensi
 gives the host only the encoder counts (``--encoder-bits``, staggered mounting offsets, the bus
 path's quantiser and decode) and the Kalman velocity filter's θ̇; ``--sensing all`` runs ideal and
 encoder sensing and prints them side by side. For every sensing × scenario × estimator
-(``ndo`` paper-like gain, ``ndo_best``, ``momentum``) one row: mean / max direction error [deg]
-and mean magnitude error [%] over all samples, plus the same with the samples right after a
-force edge excluded (see ``estimator.metrics`` for the rules). The true force is the total force
-of the hand on the handle (profile + hand impedance), what a handle force sensor would read.
+(``ndo`` paper-like gain, ``ndo_best``, ``momentum``; and the model-based joint-state
+estimators ``jkf`` and ``jkf_rate`` of estimator/jump_kf.py, which use the encoder angles only)
+one row: mean / max direction error [deg] and mean magnitude error [%] over all samples, plus
+the same with the samples right after a force edge excluded (see ``estimator.metrics`` for the
+rules). The true force is the total force of the hand on the handle (profile + hand
+impedance), what a handle force sensor would read.
 
 Scenarios with a desired force (S3–S6) run the force-approximation controller on the observer's
 estimate; ``controller_output_error_pct`` is 100·mean‖F_out(F̂) − F_out(F_in)‖ / mean‖F_out(F_in)‖,
-the controller's output with the estimate vs with the true force on the same state. Scenarios with
+the controller's output with the estimate vs with the true force on the same state.
+``bound`` (JSON ``edge_bound``) is the indistinguishability bound of that run (tools/edge_bound.py):
+the mean direction error no causal estimator can beat, from the samples after each force edge
+during which the encoder counts equal those of the world without the edge. Scenarios with
 brake hysteresis (S5, S6) get a second set of rows with the host's identified Preisach inverse
 (``"compensated": true``); the others run the host's linear brake model, as the paper.
 """
@@ -31,6 +36,7 @@ from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
+from tools.edge_bound import edge_bound
 from tools.runner import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
@@ -134,14 +140,16 @@ def row_for(res: RunResult) -> dict:
         row["controller_output_error_pct"] = output_error_pct(res.F_disp, res.F_disp_true)
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in METRIC_KEYS}
+    row["edge_bound"] = edge_bound(res)
     return row
 
 
 def format_table(rows: list[dict]) -> str:
     head = (f"{'S':>3} {'estimator':<9} {'gain':>7} {'comp':>4} | {'mean dir°':>9} {'max dir°':>9} "
-            f"{'mag %':>7} | {'paper':>6} {'':>6} {'':>6} | {'edges excl.':>11} {'':>7} | {'ctrl':>6}")
+            f"{'mag %':>7} | {'paper':>6} {'':>6} {'':>6} | {'edges excl.':>11} {'':>7} | {'ctrl':>6} "
+            f"| {'bound':>6}")
     sub = (f"{'':>3} {'':<9} {'':>7} {'':>4} | {'':>9} {'':>9} {'':>7} | {'mean°':>6} {'max°':>6} "
-           f"{'mag%':>6} | {'mean dir°':>11} {'mag %':>7} | {'err %':>6}")
+           f"{'mag%':>6} | {'mean dir°':>11} {'mag %':>7} | {'err %':>6} | {'dir°':>6}")
     lines = [head, sub, "-" * len(head)]
     for r in rows:
         p = r.get("paper")
@@ -150,12 +158,14 @@ def format_table(rows: list[dict]) -> str:
         e = r["edges_excluded"]
         ce = r.get("controller_output_error_pct")
         cs = f"{ce:6.2f}" if ce is not None else f"{'–':>6}"
+        b = r.get("edge_bound")
+        bs = f"{b['mean_direction_error_deg']:6.2f}" if b else f"{'–':>6}"
         lines.append(
             f"{str(r['scenario']):>3} {r['estimator']:<9} {r['gain']:7.3g} "
             f"{'yes' if r['compensated'] else '':>4} | "
             f"{r['mean_direction_error_deg']:9.2f} {r['max_direction_error_deg']:9.2f} "
             f"{r['mean_magnitude_error_pct']:7.2f} | {ps} | "
-            f"{e['mean_direction_error_deg']:11.2f} {e['mean_magnitude_error_pct']:7.2f} | {cs}")
+            f"{e['mean_direction_error_deg']:11.2f} {e['mean_magnitude_error_pct']:7.2f} | {cs} | {bs}")
     return "\n".join(lines)
 
 

@@ -39,8 +39,9 @@ from firmware_sim.plant import Plant
 #: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
 OBSERVERS = ("ndo", "ndo_best", "momentum")
 ESTIMATORS = (*OBSERVERS, "jkf", "jkf_rate")
+ZERO3 = (0.0, 0.0, 0.0)
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
-        "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat")
+        "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat", "u_brake")
 
 
 @dataclass
@@ -68,6 +69,7 @@ class RunResult:
     compensated: bool = False
     sensing: Sensing = Sensing()
     theta_dot_hat: np.ndarray | None = None  # the rate the host used (= theta_dot when ideal)
+    u_brake: np.ndarray | None = None  # brake torque magnitudes the plant received [N·m] (0: free)
 
     @property
     def realtime_factor(self) -> float:
@@ -173,12 +175,14 @@ def run_scenario(
         state, cmd, tel = step.step(state, meas, desired(t))
         tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
         if brake is not None:
-            plant.step_brakes(dt, op, brake.step(cmd.current, dt))
+            u = brake.step(cmd.current, dt)
+            plant.step_brakes(dt, op, u)
         else:
+            u = ZERO3
             plant.step(dt, op)
         F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
         append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
-                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot))
+                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0

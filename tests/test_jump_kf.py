@@ -1,0 +1,143 @@
+"""The jump-detecting augmented Kalman filter (estimator/jump_kf.py) and the edge bound."""
+
+import math
+
+import numpy as np
+import pytest
+
+from estimator import mat3
+from estimator.augmented_kf import AugmentedKF
+from estimator.control_step import ControlStep, Measurement
+from estimator.dynamics import Dynamics
+from estimator.jump_kf import JumpKF
+from estimator.kinematics import Kinematics
+from estimator.metrics import table3
+from estimator.params import PAPER
+from estimator.scenario import paper_scenarios
+from estimator.sensing import Sensing
+from firmware_sim.operator import Operator
+from firmware_sim.plant import Plant
+from tools.edge_bound import edge_bound
+from tools.runner import run_scenario
+
+P0 = PAPER.without_gravity()
+S = paper_scenarios()
+
+
+def _quantise(theta, bits):
+    lsb = 2 * math.pi / 2**bits
+    return tuple((math.floor(t / lsb) + 0.5) * lsb for t in theta)
+
+
+def _terms(x=(0.01, -0.01, 0.115), qd=(0.3, -0.2, 0.1)):
+    kin = Kinematics(P0)
+    dyn = Dynamics(P0, kin)
+    theta = kin.theta(*x)
+    return dyn.terms(theta, qd, x, kin.jacobian_flat(x))
+
+
+def test_without_a_detection_it_is_the_augmented_filter():
+    """Threshold out of reach: the base filter is AugmentedKF's (itself checked against filterpy)."""
+    jkf = JumpKF(P0.c_d, bits=14, tau_u=3e-4, a_m=5.0, alpha=1e-300, space="joint")
+    akf = AugmentedKF(P0.c_d, bits=14, tau_u=3e-4, a_m=5.0)
+    terms = _terms()
+    sj, sa = jkf.init(terms), akf.init(terms)
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        terms = terms._replace(theta=tuple(np.array(terms.theta) + rng.normal(scale=2e-4, size=3)))
+        tau_a = tuple(rng.normal(scale=0.01, size=3))
+        sj, dj = jkf.step(sj, terms, tau_a, 1e-3)
+        sa, da = akf.step(sa, terms, tau_a, 1e-3)
+        assert np.allclose(sj.z, sa.z, rtol=1e-10, atol=1e-13)
+        assert np.allclose(sj.P, sa.P, rtol=1e-10, atol=1e-16)
+    assert sj.jumps == 0
+
+
+def _free_motion(F_of_t, bits, est, n):
+    plant = Plant(P0, (0.0, 0.0, 0.11))
+    op = Operator(F_of_t)
+    step = ControlStep(P0, est)
+    th, _ = plant.joint_state()
+    st = step.initial_state(Measurement(0.0, _quantise(th, bits)))
+    out = []
+    for k in range(n):
+        th, _ = plant.joint_state()
+        st, cmd, tel = step.step(st, Measurement(k * 1e-3, _quantise(th, bits)))
+        out.append(tel.F_hat)
+        plant.step(1e-3, op, cmd.tau)
+    return np.array(out), st
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_converges_to_a_constant_torque_and_follows_a_step_within_a_few_samples(order):
+    F1, F2 = np.array([0.3, -0.2, 0.6]), np.array([-0.4, 0.3, -0.5])
+    est = JumpKF.steady(P0.c_d, 16) if order == 1 else JumpKF.tracking(P0.c_d, 16)
+    Fh, st = _free_motion(lambda t: tuple(F1) if t < 0.3 - 1e-9 else tuple(F2), 16, est, 400)
+    err = lambda a, b: np.linalg.norm(a - b, axis=1) / np.linalg.norm(b)  # noqa: E731
+    tol = 0.04 if order == 1 else 0.12  # jkf_rate's faster torque model passes more noise
+    assert err(Fh[200:300], F1).max() < tol  # steady
+    # the change at sample 300 is invisible at 300, seen within a few samples, estimated soon after
+    assert err(Fh[300:301], F2).min() > 1.0
+    assert err(Fh[306:310], F2).max() < 0.3
+    assert err(Fh[330:400], F2).max() < tol
+    assert st.inner.jumps >= 1 if hasattr(st, "inner") else st.obs.jumps >= 1
+
+
+def test_noise_free_encoders_match_the_ideal_momentum_observer():
+    """24-bit (offline-only) angles, no θ̇: jkf_rate against the momentum observer fed the true θ̇.
+    Stated tolerance: mean ‖ΔF̂‖ within 3 % of the mean force, and Table 3 means no worse than its by
+    more than 0.7° and 1 %-point (measured: S1 0.3 %, 0.39° vs 0.33°; S2 2.0 %, 0.30° vs 0.94°)."""
+    for sid in (1, 2):
+        a = run_scenario(S[sid], "jkf_rate", sensing=Sensing("encoder_kalman", encoder_bits=24))
+        b = run_scenario(S[sid], "momentum")
+        diff = np.linalg.norm(a.F_hat - b.F_hat, axis=1).mean() / np.linalg.norm(b.F_true, axis=1).mean()
+        assert diff < 0.03, (sid, diff)
+        ma, mb = table3(a.t, a.F_true, a.F_hat), table3(b.t, b.F_true, b.F_hat)
+        assert ma["mean_direction_error_deg"] < mb["mean_direction_error_deg"] + 0.7
+        assert ma["mean_magnitude_error_pct"] < mb["mean_magnitude_error_pct"] + 1.0
+        assert np.abs(a.theta_dot_hat[10:] - a.theta_dot[10:]).max() < 0.05  # and its own θ̇ is right
+
+
+def test_edge_bound_is_a_lower_bound_and_shrinks_with_resolution():
+    scn = S[1]
+    delays, bounds = {}, {}
+    for bits in (12, 14, 24):
+        runs = [run_scenario(scn, est, sensing=Sensing("encoder_kalman", encoder_bits=bits))
+                for est in ("jkf", "momentum")]
+        b = edge_bound(runs[0])
+        delays[bits], bounds[bits] = b["delays"], b["mean_direction_error_deg"]
+        assert b["edges"] == 5
+        for r in runs:  # no estimator beats it (each run against its own trajectory's bound)
+            assert edge_bound(r)["mean_direction_error_deg"] <= table3(r.t, r.F_true, r.F_hat)[
+                "mean_direction_error_deg"]
+    assert delays[24] == [1] * 5  # noise-free: only the edge sample itself is unseen
+    assert sum(delays[12]) > sum(delays[14]) >= sum(delays[24])
+    assert bounds[12] > bounds[14] >= bounds[24] > 0
+    # S1's edges are ±0.4 N reversals: each unseen sample costs 180° over 3000 samples
+    assert bounds[24] == pytest.approx(5 * 180.0 / 3000, rel=1e-3)
+    assert edge_bound(run_scenario(S[2], "momentum")) is None  # sines: no edges
+
+
+def test_rejects_bad_parameters():
+    with pytest.raises(ValueError, match="order"):
+        JumpKF(P0.c_d, order=3)
+    with pytest.raises(ValueError):
+        JumpKF(P0.c_d, alpha=0.0)
+    with pytest.raises(ValueError, match="space"):
+        JumpKF(P0.c_d, space="cartesian")
+
+
+def test_mat3_inverse_is_what_the_filter_uses():
+    terms = _terms()
+    Mi = np.array(mat3.inv(terms.M)).reshape(3, 3)
+    assert np.allclose(Mi @ np.array(terms.M).reshape(3, 3), np.eye(3), atol=1e-9)
+
+
+def test_daemon_config_builds_the_estimator_without_a_velocity_filter():
+    from driver.config import ConfigError, parse_config
+    from driver.daemon import build_step
+
+    step = build_step(parse_config({"observer": {"kind": "jkf_rate"}, "scene": {"type": "none"}}))
+    assert isinstance(step.observer, JumpKF) and step.velocity is None and step.observer.order == 2
+    with pytest.raises(ConfigError, match="observer.gain"):
+        parse_config({"observer": {"kind": "jkf", "gain": 1.0}})

@@ -1,0 +1,73 @@
+"""``haptics bench estimator``: cost per 1 kHz cycle of the model-based estimators (estimator/jump_kf.py).
+
+On quantised S1 angles (``--bits``, default 14): the estimator's own step (``jkf``, ``jkf_rate``:
+predict, update and the GLR bank) and a whole ControlStep cycle with it — kinematics, model terms,
+estimator — beside the same cycle with the Kalman velocity filter and the momentum observer. The
+estimator's budget is p99 ≤ 100 µs per cycle (it runs inside the daemon's 1 kHz loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from estimator.control_step import ControlStep, Measurement
+from estimator.jump_kf import JumpKF
+from estimator.observers import make_observer
+from estimator.params import PAPER
+from estimator.scenario import paper_scenarios
+from estimator.sensing import Sensing
+from tools.bench_kalman import _percentiles
+
+BUDGET_P99_US = 100.0
+
+
+def add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=5000, help="cycles per timing run (default 5000)")
+    p.add_argument("--bits", type=int, default=14, help="encoder resolution [bits] (default 14)")
+
+
+def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[int]]:
+    """(whole-cycle ns, estimator-only ns) per sample."""
+    st = step.initial_state(Measurement(0.0, thetas[0]))
+    obs = step.observer
+    whole, own = [], []
+    clock = time.perf_counter_ns
+    for k in range(1, len(thetas)):
+        t0 = clock()
+        st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
+        whole.append(clock() - t0)
+        # the estimator alone, on this cycle's model terms (same state again: a pure function)
+        terms = step.dyn.terms(thetas[k], obs.rate(st.obs) if hasattr(obs, "rate") else (0.0,) * 3,
+                               st.x, step.kin.jacobian_flat(st.x))
+        t0 = clock()
+        obs.step(st.obs, terms, st.tau_applied, dt)
+        own.append(clock() - t0)
+    return whole, own
+
+
+def run(args) -> dict:
+    from tools.runner import encoder_reading, run_scenario
+
+    steps = max(100, int(args.steps))
+    scn = paper_scenarios()[1]
+    res = run_scenario(scn, "momentum")
+    dt = scn.dt
+    params = PAPER.without_gravity()
+    sensing = Sensing("encoder_kalman", int(args.bits))
+    read = encoder_reading(sensing)
+    th = [read(tuple(res.theta[k % len(res.theta)])) for k in range(steps + 1)]
+    out: dict = {"steps": steps, "encoder_bits": sensing.encoder_bits, "budget_p99_us": BUDGET_P99_US,
+                 "cost_us": {}}
+    cases = {
+        "jkf": ControlStep(params, JumpKF.steady(params.c_d, sensing.encoder_bits, dt), dt=dt),
+        "jkf_rate": ControlStep(params, JumpKF.tracking(params.c_d, sensing.encoder_bits, dt), dt=dt),
+        "kalman_velocity+momentum": ControlStep(params, make_observer("momentum", 5000.0, params.c_d),
+                                                dt=dt, velocity=sensing.velocity_filter(dt)),
+    }
+    for name, step in cases.items():
+        whole, own = _cycle(step, th, dt)
+        out["cost_us"][name] = {"estimator": _percentiles(own), "control_step": _percentiles(whole)}
+    out["within_budget"] = all(c["estimator"]["p99"] <= BUDGET_P99_US
+                               for n, c in out["cost_us"].items() if n.startswith("jkf"))
+    return out
