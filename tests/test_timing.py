@@ -69,3 +69,15 @@ def test_forget_period_skips_the_gap() -> None:
 def test_bad_period_is_refused() -> None:
     with pytest.raises(ValueError, match="period"):
         LoopTiming(0.0)
+
+
+def test_machine_floor_probe_uses_the_daemon_definitions():
+    from tools.machine_floor import probe
+
+    out = probe(0.3, work_us=50.0)
+    assert 150 <= out["cycles"] <= 301  # a 1 kHz grid for 0.3 s (stalls may re-anchor it)
+    c = out["compute_us"]
+    assert 10.0 <= c["p50"] <= c["p99"] <= c["max"]  # the ~50 µs workload was measured
+    assert out["period_jitter_us"]["p50"] <= out["period_jitter_us"]["p99"]
+    assert 0.0 <= out["overrun_pct"] <= 100.0
+    assert out["stalls"]["per_s_over_100us"] >= out["stalls"]["per_s_over_1ms"] >= 0.0
