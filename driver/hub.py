@@ -21,6 +21,10 @@ frames for a joining client back until ``join_delay`` seconds after its rawmode 
 hub, then delivers them all in order: nothing sent after the client entered rawmode is lost.
 
 Use in-process for tests and demos: ``hub = Hub(port=0).start(); ...; hub.stop()`` (``hub.port``).
+A device emulator that IS the bus uses ``bus = Hub(port).attach()`` instead: a python-can bus whose
+``send`` writes straight into the other clients' sockets and whose ``recv`` serves the hub, all in
+the caller's thread — no hub thread, no TCP hop and no GIL hand-off between the emulator's frame
+and the host (``haptics sim --start-hub`` does this).
 """
 
 from __future__ import annotations
@@ -34,7 +38,10 @@ import signal
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
+
+import can
 
 log = logging.getLogger(__name__)
 
@@ -87,11 +94,12 @@ class Hub:
         self.stats = HubStats()
         self._requested_port = port
         self._listener: socket.socket | None = None
-        self._sel: selectors.DefaultSelector | None = None
+        self._sel: selectors.BaseSelector | None = None
         self._clients: dict[socket.socket, _Client] = {}
         self._thread: threading.Thread | None = None
         self._wake_r, self._wake_w = socket.socketpair()
         self._stopping = False
+        self._port: HubPort | None = None  # the in-thread bus of attach()
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -114,7 +122,9 @@ class Hub:
         lsock.listen(64)
         lsock.setblocking(False)
         self._listener = lsock
-        self._sel = selectors.DefaultSelector()
+        # select(2), not epoll: epoll rounds timeouts UP to whole ms, and an attached emulator
+        # waits in serve_once until 0.4 ms before each deadline (a few clients: select is cheap)
+        self._sel = selectors.SelectSelector()
         self._sel.register(lsock, selectors.EVENT_READ, None)
         self._wake_r.setblocking(False)
         self._sel.register(self._wake_r, selectors.EVENT_READ, None)
@@ -148,30 +158,50 @@ class Hub:
     def serve_forever(self) -> None:
         if self._listener is None:
             self.bind()
-        sel = self._sel
-        assert sel is not None
         log.info("hub listening on %s:%d, channel %s", HOST, self.port, self.channel)
         try:
             while not self._stopping:
-                timeout = self._next_timeout()
-                for key, events in sel.select(timeout):
-                    sock = key.fileobj
-                    if sock is self._listener:
-                        self._accept()
-                    elif sock is self._wake_r:
-                        with contextlib.suppress(OSError):
-                            self._wake_r.recv(64)
-                    else:
-                        client = self._clients.get(sock)  # type: ignore[arg-type]
-                        if client is None:
-                            continue
-                        if events & selectors.EVENT_WRITE:
-                            self._flush(client)
-                        if events & selectors.EVENT_READ and client.sock in self._clients:
-                            self._read(client)
-                self._admit_joiners()
+                self.serve_once(None)
         finally:
             self._close_all()
+
+    def serve_once(self, timeout: float | None) -> None:
+        """One round: wait up to ``timeout`` s (None: until something happens), serve what is ready."""
+        sel = self._sel
+        assert sel is not None, "bind() first"
+        pending = self._next_timeout()
+        if pending is not None:
+            timeout = pending if timeout is None else min(timeout, pending)
+        for key, events in sel.select(timeout):
+            sock = key.fileobj
+            if sock is self._listener:
+                self._accept()
+            elif sock is self._wake_r:
+                with contextlib.suppress(OSError):
+                    self._wake_r.recv(64)
+            else:
+                client = self._clients.get(sock)  # type: ignore[arg-type]
+                if client is None:
+                    continue
+                if events & selectors.EVENT_WRITE:
+                    self._flush(client)
+                if events & selectors.EVENT_READ and client.sock in self._clients:
+                    self._read(client)
+        self._admit_joiners()
+
+    def attach(self) -> HubPort:
+        """A python-can bus ON the hub, driven by its caller's thread (no hub thread, no TCP hop).
+
+        For a device emulator that is also the bus (``haptics sim --start-hub``): its frames go
+        straight into the other clients' sockets when it sends them, and the hub serves the
+        sockets whenever it receives. One thread, so no GIL hand-off delays a frame."""
+        if self._thread is not None:
+            raise RuntimeError("the hub already serves in its own thread; connect as a client instead")
+        if self._listener is None:
+            self.bind()
+        if self._port is None:
+            self._port = HubPort(self)
+        return self._port
 
     def _next_timeout(self) -> float | None:
         """Wake up in time to admit the next joining client."""
@@ -367,6 +397,13 @@ class Hub:
         if len(parts) - 3 != n or n > 8 or len(can_id) not in (3, 8):
             self._bad(sender, b" ".join(parts))
             return
+        port = self._port
+        if port is not None:
+            port.deliver(can_id, payload)
+        self._publish(sender, can_id, payload)
+
+    def _publish(self, sender: _Client | None, can_id: bytes, payload: bytes) -> None:
+        """One frame (ID in hex, data as one hex string) to every rawmode client but its sender."""
         self.stats.frames_in += 1
         t = time.time()
         secs = int(t)
@@ -388,6 +425,51 @@ class Hub:
                 if self.stats.dropped == 1 or self.stats.dropped % 10000 == 0:
                     log.warning("client %s:%d is not reading: %d frames dropped so far",
                                 client.addr[0], client.addr[1], self.stats.dropped)
+
+
+class HubPort(can.BusABC):
+    """The bus :meth:`Hub.attach` returns: sends publish at once, receives run the hub's loop."""
+
+    def __init__(self, hub: Hub, max_queue: int = 100_000) -> None:
+        self._hub = hub
+        self._rx: deque[can.Message] = deque()
+        self._max_queue = max_queue
+        self.dropped = 0  # frames for this port lost because nobody received them
+        self.channel_info = f"hub on {HOST}:{hub.port} (in-process)"
+        super().__init__(channel=hub.channel)
+
+    def deliver(self, can_id: bytes, payload: bytes) -> None:
+        if len(self._rx) >= self._max_queue:
+            self.dropped += 1
+            return
+        self._rx.append(can.Message(timestamp=time.time(), arbitration_id=int(can_id, 16),
+                                    is_extended_id=len(can_id) == 8, data=bytes.fromhex(payload.decode()),
+                                    is_rx=True, channel=self._hub.channel))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            raise can.CanOperationError("the hub carries classical data frames only")
+        aid = msg.arbitration_id
+        can_id = (b"%08X" % (aid & 0x1FFFFFFF)) if msg.is_extended_id else (b"%03X" % (aid & 0x7FF))
+        self._hub._publish(None, can_id, bytes(msg.data[:msg.dlc]).hex().upper().encode())
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        rx, serve = self._rx, self._hub.serve_once
+        if rx:
+            return rx.popleft(), False
+        end = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            left = None if end is None else max(0.0, end - time.perf_counter())
+            serve(left)
+            if rx:
+                return rx.popleft(), False
+            if left is not None and left <= 0.0:
+                return None, False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._hub._port = None
+        self._hub._close_all()
 
 
 def hub_is_listening(port: int = DEFAULT_PORT, timeout: float = 0.5) -> bool:

@@ -121,33 +121,43 @@ def describe(cfg: dict[str, Any]) -> str:
     return text
 
 
-def _hub_check(cfg: dict[str, Any], start_hub: bool) -> None:
+def _hub_check(cfg: dict[str, Any], start_hub: bool, attach: bool = False) -> Any:
+    """None if a hub listens (or one was started in a thread); the bound hub to ``attach`` to."""
     host, port = cfg["host"], int(cfg["port"])
     try:
         with socket.create_connection((host, port), timeout=1.0):
-            return
+            return None
     except OSError as e:
         reason = e.strerror or str(e)
     if start_hub and host in ("127.0.0.1", "localhost"):
         from driver.hub import Hub  # local import: the hub is only needed here
 
-        _started_hubs.append(Hub(port=port, channel=str(cfg["channel"])).start())
-        return
+        hub = Hub(port=port, channel=str(cfg["channel"]))
+        if attach:
+            return hub.bind()
+        _started_hubs.append(hub.start())
+        return None
     raise BusOpenError(f"cannot open CAN bus {describe(cfg)}: nothing listens on {host}:{port} ({reason}). "
                        f"Start the hub with `haptics hub --port {port}` (or pass --start-hub), "
                        "or choose another bus with --interface/--channel.")
 
 
 def open_bus(args: argparse.Namespace | None = None, *, start_hub: bool | None = None,
-             **overrides: Any) -> can.BusABC:
-    """Open the configured python-can bus; raises :class:`BusOpenError` with a clear message."""
+             attach: bool = False, **overrides: Any) -> can.BusABC:
+    """Open the configured python-can bus; raises :class:`BusOpenError` with a clear message.
+
+    ``attach`` (with ``start_hub``): a hub this call starts is driven by the returned bus in the
+    caller's thread (:meth:`driver.hub.Hub.attach`) instead of by a thread of its own — for the
+    one process that IS the bus, the emulator; closing the bus closes the hub."""
     cfg = bus_config(args, **overrides)
     if start_hub is None:
         start_hub = bool(getattr(args, "start_hub", False))
     if cfg["interface"] == "socketcand":
         # python-can warns on every TCP read that ends mid-frame; harmless, and floods stderr at 1 kHz
         logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
-        _hub_check(cfg, start_hub)
+        hub = _hub_check(cfg, start_hub, attach)
+        if hub is not None:
+            return hub.attach()
     try:
         return can.Bus(**cfg)
     except Exception as e:  # python-can backends raise anything from OSError to their own errors

@@ -26,6 +26,7 @@ import time
 
 from estimator.scenario import ScenarioError, load_scenario_file
 
+from .clock import RealTimeClock
 from .emulator import Emulator, resolve_scenario
 from .encoder_node import staggered_offsets
 from .faults import FaultConfigError, load_faults
@@ -48,6 +49,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "not in real time")
     p.add_argument("--lockstep-timeout", type=float, default=0.1, metavar="S",
                    help="lockstep: advance anyway after S seconds without a command (default 0.1)")
+    p.add_argument("--lead", type=float, default=400e-6, metavar="S",
+                   help="real time: compute each sample S s before its deadline, send it AT the deadline "
+                   "(default 0.0004; commands later than that count for the next sample)")
+    p.add_argument("--spin", type=float, default=0.0, metavar="S",
+                   help="real time: poll the bus without blocking for the last S s before computing "
+                   "(default 0: block); a blocked process wakes up to ~0.4 ms late on a VM")
     p.add_argument("--scenario", default="1", metavar="ID", help="scenario id (default 1)")
     p.add_argument("--scenario-file", metavar="FILE.toml",
                    help="take the scenario from this file instead of the paper's scenarios")
@@ -117,12 +124,13 @@ def run(args: argparse.Namespace) -> int:
 
             bus = SlcanPtyBus(link=args.slcan_link)
         else:
-            bus = open_bus(args)
+            bus = open_bus(args, attach=True)  # a hub it starts runs in the emulator's own thread
     except (BusOpenError, OSError) as err:
         print(f"haptics sim: {err}", file=sys.stderr)
         return 2
     try:
-        emu = Emulator(bus, scn, ids=node_ids(args), clock="lockstep" if args.lockstep else "realtime",
+        clock = "lockstep" if args.lockstep else RealTimeClock(scn.dt, lead=args.lead, spin=args.spin)
+        emu = Emulator(bus, scn, ids=node_ids(args), clock=clock,
                        lockstep_timeout=args.lockstep_timeout, truth_frames=args.truth, faults=faults,
                        watchdog=args.watchdog, encoder_bits=bits, encoder_offsets=offsets,
                        record=int(60 / scn.dt))  # keep the last minute of truth, not hours of it

@@ -10,7 +10,9 @@ Timeline of sample k (t_k = k·dt), the same for both clocks:
 3. ``_tick``: scheduled/random node reboots; the brake node's sample k (watchdog, currents,
    brake torque magnitudes u, status/heartbeat frames); the plant integrates [t_k, t_k+1] with
    the brake torque held (zero-order hold); the truth row k is recorded; k += 1; the encoder node
-   sends ENCODER(θ(t_k+1)) (and TRUTH if enabled).
+   makes ENCODER(θ(t_k+1)) (and TRUTH if enabled).
+4. ``clock.release()``: lockstep at once, real time at the wall-clock deadline (the computation ran
+   ``lead`` ahead of it); then the frames go out, the encoder node's first, the brake node's after.
 
 So in lockstep the host's answer to ENCODER k is applied over [t_k, t_k+1], exactly like the offline
 runner. The device records, per sample, (t, x, θ, θ̇, true user force, applied brake torque, coil
@@ -155,15 +157,13 @@ class Emulator:
         self._begun = True
         self._wall0 = time.perf_counter()
         self.clock.start()
-        self._sample()
+        self._send(self._sample())
 
     def run_for(self, n_samples: int) -> int:
         """Advance ``n_samples`` samples in the caller's thread, with the clock's waiting; returns n."""
         self.begin()
-        wait, poll, tick = self.clock.wait, self._poll, self._tick
         for _ in range(n_samples):
-            wait(poll)
-            tick()
+            self._cycle()
         return n_samples
 
     def start(self, duration: float | None = None) -> Emulator:
@@ -196,13 +196,10 @@ class Emulator:
     def _run(self, n: int | None) -> None:
         try:
             self.begin()
-            wait, poll, tick, stop = self.clock.wait, self._poll, self._tick, self._stop
+            stop = self._stop
             done = 0
             while not stop.is_set() and (n is None or done < n):
-                wait(poll)
-                if stop.is_set():
-                    break
-                tick()
+                self._cycle(stop)
                 done += 1
         except BaseException as err:  # a crash must not vanish with the thread
             self.thread_error = err
@@ -233,14 +230,24 @@ class Emulator:
         """Device time for fault delays: wall time in real time, sample time in lockstep."""
         return time.perf_counter() - self._wall0 if self.realtime else self.k * self.dt
 
-    def _tick(self) -> None:
+    def _cycle(self, stop: threading.Event | None = None) -> None:
+        """One sample: wait for the clock, compute, then send the frames when the clock releases them."""
+        clock = self.clock
+        clock.wait(self._poll)
+        if stop is not None and stop.is_set():
+            return
+        frames = self._tick()
+        clock.release()
+        self._send(frames)
+
+    def _tick(self) -> list[Frame]:
+        """Sample k's computation (nothing sent): returns sample k+1's frames, ENCODER first."""
         dt, k = self.dt, self.k
         self._release_due()
         for node in self.faults.reboots_due(k * dt, dt):
             log.warning("fault injection: %s node reboots at t = %.3f s", node, k * dt)
             (self.encoder if node == "encoder" else self.brake).reboot()
-        cur, u, frames = self.brake.tick(dt)
-        self._send(frames)
+        cur, u, brake_frames = self.brake.tick(dt)
         if self.error is None:
             plant, op = self.plant, self.operator
             ps = plant.state
@@ -253,10 +260,12 @@ class Emulator:
             else:
                 self._rows.append((ps.t, ps.x, theta, qd, F, tau, cur, u))
         self.k = k + 1
-        self._sample()
+        frames = self._sample()
+        frames += brake_frames
+        return frames
 
-    def _sample(self) -> None:
-        """Encoder node (and TRUTH) at the current sample."""
+    def _sample(self) -> list[Frame]:
+        """The encoder node's frames (and TRUTH) at the current sample."""
         ok = self.error is None
         theta = self.plant.joint_state()[0] if ok else None
         frames, counter = self.encoder.tick(theta, self.faults)
@@ -266,7 +275,7 @@ class Emulator:
             m = _TRUTH_MAX
             F = (min(max(F[0], -m), m), min(max(F[1], -m), m), min(max(F[2], -m), m))
             frames.append((self.ids.truth, encode_truth(Truth(F, counter))))
-        self._send(frames)
+        return frames
 
     def _workspace_fault(self, err: WorkspaceError) -> None:
         self.error = err

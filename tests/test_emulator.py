@@ -251,3 +251,24 @@ def test_hysteresis_scenario_gets_the_particle_brake_and_status_shows_coil_lag(b
     want = 0.3 * (1 - math.exp(-1.0))
     assert status[20] == pytest.approx((want,) * 3, abs=2e-4)
     assert status[30][0] == pytest.approx(0.3 * (1 - math.exp(-1.5)), abs=2e-4)
+
+
+
+def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(buses) -> None:
+    # the host's cycle starts on ENCODER: the status and heartbeats of the same sample go after it
+    dev, host = buses
+    ids = NodeIds()
+    emu = Emulator(dev, 1, ids=ids, clock="lockstep", lockstep_timeout=0.0)
+    emu.begin()
+    with_status = 0
+    for _ in range(40):  # the brake node reports its status every 10 samples
+        while host.recv(0.0) is not None:
+            pass
+        emu.run_for(1)
+        sample = []
+        while (m := host.recv(0.2 if not sample else 0.0)) is not None:
+            sample.append(m.arbitration_id)
+        own = [a for a in sample if a != ids.heartbeat_encoder]
+        assert own[0] == ids.encoder, [hex(a) for a in sample]
+        with_status += ids.brake_status in own
+    assert with_status >= 3

@@ -134,3 +134,41 @@ def test_hub_cli_refuses_busy_port() -> None:
         hub.send_signal(signal.SIGINT)
         hub.communicate(timeout=10)
     assert hub.returncode == 0
+
+
+def test_sim_start_hub_is_the_bus_from_its_own_thread() -> None:
+    # `haptics sim --start-hub` with no hub listening: the emulator drives the hub itself
+    import socket
+
+    from driver.protocol import BrakeCommand, NodeIds, encode_brake_cmd
+
+    with socket.socket() as so:  # a free port (python-can's config refuses port 0)
+        so.bind(("127.0.0.1", 0))
+        free = so.getsockname()[1]
+    sim = subprocess.Popen([sys.executable, "-m", "tools.cli", "sim", "--start-hub", "--port", str(free),
+                            "--scenario", "1", "--status-every", "0", "--spin", "0.0003"],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    try:
+        assert sim.stdout is not None
+        line = sim.stdout.readline()
+        m = re.search(r"hub on 127\.0\.0\.1:(\d+) \(in-process\)", line)
+        assert m, line
+        ids = NodeIds()
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=int(m.group(1)), channel="vcan0")
+        try:
+            answered, end = 0, time.monotonic() + 30.0
+            while answered < 300 and time.monotonic() < end:
+                msg = bus.recv(0.5)
+                if msg is not None and msg.arbitration_id == ids.encoder:
+                    cmd = encode_brake_cmd(BrakeCommand((0.1, 0.0, 0.0), answered & 0xFF))
+                    bus.send(can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False, data=cmd))
+                    answered += 1
+        finally:
+            bus.shutdown()
+        assert answered == 300
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        out, _ = sim.communicate(timeout=20)
+    assert sim.returncode == 0, out
+    done = re.search(r"cmd ok=(\d+)", out)
+    assert done and int(done.group(1)) >= 250, out  # the commands reached the brake node

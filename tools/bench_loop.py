@@ -1,8 +1,9 @@
 """``haptics bench loop``: the control daemon in real time against the emulator in ANOTHER process.
 
-Starts ``haptics hub`` and ``haptics sim`` (real-time clock) as subprocesses, runs the daemon
-in this process on the hub for ``--duration`` seconds (default 30) and reports the daemon's
-timing statistics (driver/timing.py)::
+Starts ``haptics sim --start-hub`` (real-time clock; the emulator drives the hub in its own
+thread, like a device on a kernel CAN bus) as a subprocess — or, with ``--hub process``, a separate
+``haptics hub`` too — runs the daemon in this process on it for ``--duration`` seconds (default 30)
+and reports the daemon's timing statistics (driver/timing.py)::
 
     {"compute_us": {"p50", "p99", "max"}, "period_jitter_us": {"p50", "p99", "max"},
      "overrun_pct": ..., "cycles": ..., + missed/stale frames, stale events, the emulator's own
@@ -14,8 +15,13 @@ Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 10
 stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself misses a target
 (``"machine_floor_meets_targets": false``), no program on this machine can meet it at that time.
 The jitter is what the daemon sees: the emulator's
-wall-clock lateness plus two TCP hops through the hub plus the daemon's wake-up, so it measures
+wall-clock lateness plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
+
+Defaults (each measured to help here, 2 vCPUs): the daemon's loop pinned to the last CPU and the
+emulator kept off it; both poll instead of blocking before their deadlines (``--spin``,
+``--sim-spin``: a blocked process on this VM wakes up to ~0.4 ms late about 1 % of the time);
+normal priority (SCHED_FIFO made both worse: a FIFO spinner starves the kernel's own work).
 """
 
 from __future__ import annotations
@@ -41,18 +47,28 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority for the daemon's loop, the emulator and the hub "
                    "(default 0: off; refused -> normal priority)")
-    p.add_argument("--cpu", type=int, default=None, metavar="N",
-                   help="pin the daemon's loop to CPU N (and keep the hub and the emulator off it)")
-    p.add_argument("--hub", choices=("process", "emulator"), default="process",
-                   help="where the hub runs: its own process (default) or inside the emulator's "
-                        "(two processes, two hops fewer)")
-    p.add_argument("--spin", type=float, default=None, metavar="S",
-                   help="the daemon's loop.spin: poll instead of blocking this long before a frame is due")
+    p.add_argument("--cpu", type=int, default=_default_cpu(), metavar="N",
+                   help="pin the daemon's loop to CPU N and keep the emulator (and hub) off it "
+                   f"(default {_default_cpu()}: the last CPU; -1: no pinning)")
+    p.add_argument("--hub", choices=("process", "emulator"), default="emulator",
+                   help="where the hub runs: inside the emulator, driven by its own thread (default: "
+                        "two processes, like a device on SocketCAN), or in a third process")
+    p.add_argument("--spin", type=float, default=0.0009, metavar="S",
+                   help="the daemon's loop.spin: poll instead of blocking this long before a frame is due "
+                   "(default 0.0009; 0: block)")
+    p.add_argument("--sim-spin", type=float, default=0.00055, metavar="S",
+                   help="the emulator's --spin: poll instead of blocking this long before it computes a "
+                   "sample (default 0.00055; 0: block)")
     p.add_argument("--floor", type=float, default=5.0, metavar="S",
                    help="seconds of the machine-floor probe run first (tools/machine_floor.py; 0: skip)")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
+
+
+def _default_cpu() -> int:
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[-1] if len(cpus) > 1 else -1
 
 
 def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) -> subprocess.Popen:
@@ -92,13 +108,15 @@ def run(args: argparse.Namespace) -> dict:
 
         floor = probe(args.floor)
     prio = args.rt_priority
+    cpu = None if args.cpu is None or args.cpu < 0 else args.cpu
+    sim_timing = ["--spin", str(args.sim_spin)]
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
     # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
     hub = None
     sim = None
     try:
         if args.hub == "process":
-            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, args.cpu)
+            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, cpu)
             assert hub.stdout is not None
             line = hub.stdout.readline()
             m = re.search(r"127\.0\.0\.1:(\d+)", line)
@@ -112,13 +130,13 @@ def run(args: argparse.Namespace) -> dict:
         scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
         cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
                             "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
-                                     **({"spin": args.spin} if args.spin is not None else {}),
-                                     **({"cpu": args.cpu} if args.cpu is not None else {})}})
+                                     "spin": args.spin, **({"cpu": cpu} if cpu is not None else {})}})
         hub_args = ["--start-hub"] if args.hub == "emulator" else []
         if args.hub == "emulator":  # the emulator (and its hub) first; the daemon joins it
-            sim = _spawn(["sim", "--port", str(port), *hub_args, "--scenario", str(args.scenario),
+            sim = _spawn(["sim", "--port", str(port), *hub_args, *sim_timing,
+                          "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         max(prio - 1, 1) if prio else 0, args.cpu)
+                         max(prio - 1, 1) if prio else 0, cpu)
             from driver.hub import hub_is_listening
 
             end = time.monotonic() + 30.0
@@ -135,9 +153,9 @@ def run(args: argparse.Namespace) -> dict:
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True,
                         recorders=recorders)  # warms up here, before the device starts
         if sim is None:
-            sim = _spawn(["sim", "--port", str(port), "--scenario", str(args.scenario),
+            sim = _spawn(["sim", "--port", str(port), *sim_timing, "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         max(prio - 1, 1) if prio else 0, args.cpu)
+                         max(prio - 1, 1) if prio else 0, cpu)
         assert sim.stdout is not None
         for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
             if line.startswith("t="):
