@@ -125,6 +125,7 @@ class DeviceClient:
         self._booting = False
         self._resync = False
         self._period_ns = int(round(period * 1e9))
+        self._behind_ns = self._period_ns * 3 // 2  # a gap this long: a backlog may be queued
         #: [s] before the next sample is due, stop blocking and poll the bus (0: always block)
         self.spin = 0.0
         # other frames
@@ -264,11 +265,16 @@ class DeviceClient:
     def wait_encoder(self, timeout: float, latest: bool = True) -> bool:
         """Process frames until a fresh encoder sample arrives (True) or ``timeout`` s pass (False).
 
-        ``latest``: then also take every frame already waiting, so a backlog (the host fell
-        behind) collapses to its newest sample — acting on old samples would send commands for
-        the past. The older samples count as ``superseded`` (and, by the counter, as missed)."""
+        ``latest``: when the host may have fallen behind, also take every frame already waiting,
+        so a backlog collapses to its newest sample — acting on old samples would send commands
+        for the past. The older samples count as ``superseded`` (and, by the counter, as missed).
+        "May have": not the next sample (counter step ≠ 1), or more than 1.5 periods since the last
+        one. Otherwise no newer sample can be queued yet (the device sends one per period), and
+        the frames behind this one (its TRUTH, the brake node's status) wait until after the
+        cycle's command has left instead of delaying it."""
         recv, handle, pc = self.bus.recv, self.handle, time.perf_counter
         k0 = self.k
+        prev = self.arrival_ns
         end = pc() + timeout
         left = timeout
         spin = self.spin
@@ -289,7 +295,7 @@ class DeviceClient:
             left = end - pc()
             if left <= 0.0:
                 return False
-        if latest:
+        if latest and (self.step != 1 or self.arrival_ns - prev > self._behind_ns):
             n, resync = 0, self.step == 0
             while (msg := recv(0.0)) is not None:
                 if handle(msg):

@@ -147,6 +147,23 @@ def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
     assert not client.wait_encoder(0.05)
 
 
+def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair) -> None:
+    # the next sample, well within 1.5 periods: no newer one can be queued, so the TRUTH and
+    # status behind it are not parsed before the command goes out; nothing is lost either
+    dev, host = pair
+    client = DeviceClient(host)
+    encoder(dev, (0, 0, 0), 10)
+    assert client.wait_encoder(1.0)
+    encoder(dev, (4, 0, 0), 11)
+    send(dev, IDS.truth, encode_truth(Truth((1.0, 0.0, 0.0), 11)))
+    time.sleep(0.005)  # both are queued when the host looks, but the host looks within 1.5 ms
+    client.arrival_ns = time.perf_counter_ns()  # as if sample 10 had arrived just now
+    assert client.wait_encoder(1.0) and (client.counter, client.step) == (11, 1)
+    assert client.truth_frames == 0
+    assert not client.wait_encoder(0.05)  # the next wait takes it
+    assert client.truth_frames == 1 and client.truth[1] == 11
+
+
 def test_reboot_is_noticed_and_resynchronises(pair) -> None:
     dev, host = pair
     client = DeviceClient(host)
