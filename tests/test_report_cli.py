@@ -55,3 +55,16 @@ def test_bench_offline_writes_realtime_factor(tmp_path):
     assert main(["bench", "offline", "--json", str(out), "--repeats", "1", "--scenario", "1"]) == 0
     doc = json.loads(out.read_text())
     assert doc["realtime_factor"] > 1.0  # loose: the ≥ 10× target is checked by the benchmark itself
+
+
+def test_bench_loop_writes_the_issue_schema(tmp_path):
+    # a short real-time run: the schema and the counts, not the timing (the benchmark reports that)
+    out = tmp_path / "loop.json"
+    assert main(["bench", "loop", "--duration", "1.5", "--floor", "0.3", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["compute_us"]) >= {"p50", "p99", "max"} and set(doc["period_jitter_us"]) >= {"p50", "p99"}
+    assert 0 < doc["compute_us"]["p50"] <= doc["compute_us"]["p99"] <= doc["compute_us"]["max"] + 1.0
+    assert 0.0 <= doc["overrun_pct"] <= 100.0
+    assert 700 <= doc["cycles"] + doc["missed_frames"] <= 1600  # ~1.5 s at 1 kHz
+    assert doc["machine_floor"]["cycles"] > 100 and doc["chain_floor"]["cycles"] > 100
+    assert isinstance(doc["targets_met"], bool) and isinstance(doc["chain_floor_meets_jitter_target"], bool)

@@ -81,3 +81,13 @@ def test_machine_floor_probe_uses_the_daemon_definitions():
     assert out["period_jitter_us"]["p50"] <= out["period_jitter_us"]["p99"]
     assert 0.0 <= out["overrun_pct"] <= 100.0
     assert out["stalls"]["per_s_over_100us"] >= out["stalls"]["per_s_over_1ms"] >= 0.0
+
+
+def test_chain_floor_probe_receives_a_1khz_sender_in_another_process():
+    from tools.machine_floor import chain_probe
+
+    out = chain_probe(0.4)
+    # every deadline's line arrives, as its own period or counted as missed (several in one read)
+    assert 200 <= out["cycles"] + out["missed_frames"] <= 401
+    j = out["period_jitter_us"]
+    assert 0.0 <= j["p50"] <= j["p99"] <= j["max"] + 1.0

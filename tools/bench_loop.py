@@ -14,6 +14,10 @@ Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 10
 (tools/machine_floor.py: a do-nothing 1 kHz loop with a 50 µs workload, same definitions, and the
 stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself misses a target
 (``"machine_floor_meets_targets": false``), no program on this machine can meet it at that time.
+Then ``--floor`` seconds of the two-process chain floor (``chain_probe``: a do-nothing sender
+process busy-waiting to 1 kHz deadlines, this process busy-polling the socket on the daemon's CPU)
+go into ``"chain_floor"``: the least period jitter a host can see from a device in another
+process right now (``"chain_floor_meets_jitter_target"``).
 The jitter is what the daemon sees: the emulator's
 wall-clock lateness plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
@@ -60,7 +64,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="the emulator's --spin: poll instead of blocking this long before it computes a "
                    "sample (default 0.00055; 0: block)")
     p.add_argument("--floor", type=float, default=5.0, metavar="S",
-                   help="seconds of the machine-floor probe run first (tools/machine_floor.py; 0: skip)")
+                   help="seconds of each machine-floor probe run first (one process, then two: "
+                   "tools/machine_floor.py; 0: skip)")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
@@ -103,12 +108,14 @@ def run(args: argparse.Namespace) -> dict:
 
     load_before = os.getloadavg()
     floor = None
-    if args.floor > 0:  # the same machine, the same minute, nothing else running yet
-        from tools.machine_floor import probe
-
-        floor = probe(args.floor)
+    chain = None
     prio = args.rt_priority
     cpu = None if args.cpu is None or args.cpu < 0 else args.cpu
+    if args.floor > 0:  # the same machine, the same minute, nothing else running yet
+        from tools.machine_floor import chain_probe, probe
+
+        floor = probe(args.floor)
+        chain = chain_probe(args.floor, cpu)
     sim_timing = ["--spin", str(args.sim_spin)]
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
     # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
@@ -188,8 +195,11 @@ def run(args: argparse.Namespace) -> dict:
         "loadavg_after": os.getloadavg(),
         "targets": {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1},
         "machine_floor": floor,
+        "chain_floor": chain,
     }
     out["targets_met"] = _meets(out)
     if floor is not None:
         out["machine_floor_meets_targets"] = _meets(floor)
+    if chain is not None:
+        out["chain_floor_meets_jitter_target"] = chain["period_jitter_us"]["p99"] <= 100
     return out

@@ -7,13 +7,25 @@ seconds) whose "compute" is a fixed pure-Python workload of about ``work_us`` µ
 CPU stalls a busy loop sees (gaps between two clock reads > 100 µs / > 1 ms: the vCPU taken away
 by the hypervisor, an interrupt storm, another process). ``haptics bench loop`` runs it right
 before the daemon, so both numbers come from the same run on the same machine.
+
+``chain_probe()`` is the floor of the period jitter a host in one process can see from a device in
+ANOTHER: a child process busy-waits to 1 kHz deadlines and sends one ENCODER-sized socketcand line
+per deadline over loopback TCP (nothing else: no plant, no python-can); this process busy-polls
+the socket and records the arrivals with the daemon's definitions. Both processes are exposed to
+the machine's stalls, so it is the number the daemon's jitter must be compared with.
 """
 
 from __future__ import annotations
 
+import os
+import socket
+import subprocess
+import sys
 import time
 
 from driver.timing import LoopTiming
+
+_LINE = b"< frame 101 1700000000.000000 0011223344 >"
 
 
 def _calibrate(work_us: float) -> int:
@@ -76,3 +88,67 @@ def probe(duration: float = 5.0, period: float = 1e-3, work_us: float = 50.0, sp
     keep = ("cycles", "compute_us", "period_jitter_us", "overrun_pct")
     return {**{k: out[k] for k in keep}, "work_us": work_us, "duration_s": duration,
             "stalls": stalls(min(duration, 2.0))}
+
+
+def _send_child(port: int, duration: float, avoid_cpu: int | None) -> None:
+    """The sender: one line per 1 ms deadline, busy-waiting to each (runs in the child)."""
+    if avoid_cpu is not None:
+        others = os.sched_getaffinity(0) - {avoid_cpu}
+        if others:
+            os.sched_setaffinity(0, others)
+    so = socket.create_connection(("127.0.0.1", port))
+    so.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    pc = time.perf_counter_ns
+    nxt = pc() + 1_000_000
+    end = nxt + int(duration * 1e9)
+    while nxt < end:
+        while pc() < nxt:
+            pass
+        so.sendall(_LINE)
+        nxt += 1_000_000
+        if pc() > nxt + 5_000_000:  # a long stall: re-anchor, no burst
+            nxt = pc() + 1_000_000
+    so.close()
+
+
+def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
+    """Arrival jitter of a do-nothing 1 kHz sender in another process (receiver pinned to ``cpu``)."""
+    with socket.socket() as ls:
+        ls.bind(("127.0.0.1", 0))
+        ls.listen(1)
+        ls.settimeout(30.0)
+        child = subprocess.Popen([sys.executable, "-c",
+                                  "import sys; from tools.machine_floor import _send_child; "
+                                  "_send_child(int(sys.argv[1]), float(sys.argv[2]), "
+                                  "None if sys.argv[3] == '-' else int(sys.argv[3]))",
+                                  str(ls.getsockname()[1]), str(duration), "-" if cpu is None else str(cpu)],
+                                 cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        conn, _ = ls.accept()
+    old = os.sched_getaffinity(0)
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    timing = LoopTiming(1e-3)
+    pc = time.perf_counter_ns
+    pending = b""
+    try:
+        conn.setblocking(False)
+        while True:
+            try:
+                data = conn.recv(4096)
+            except BlockingIOError:
+                continue
+            now = pc()
+            if not data:
+                break
+            pending += data
+            n = pending.count(b">")
+            pending = pending[pending.rfind(b">") + 1:]
+            if n:  # several lines in one read: the earlier ones were late, count them as missed
+                timing.record(now, now, n)
+    finally:
+        conn.close()
+        os.sched_setaffinity(0, old)
+        child.wait(10)
+    out = timing.summary()
+    return {"cycles": out["cycles"], "period_jitter_us": out["period_jitter_us"],
+            "missed_frames": out["missed_frames"], "duration_s": duration}
