@@ -125,7 +125,9 @@ class DeviceClient:
         self._booting = False
         self._resync = False
         self._period_ns = int(round(period * 1e9))
-        self._behind_ns = self._period_ns * 3 // 2  # a gap this long: a backlog may be queued
+        # the device's schedule as the host sees it: the earliest time each sample could have
+        # arrived (a lower envelope of the arrivals along the sample grid), for the backlog rule
+        self._due_ns = 0
         #: [s] before the next sample is due, stop blocking and poll the bus (0: always block)
         self.spin = 0.0
         # other frames
@@ -209,6 +211,7 @@ class DeviceClient:
             return False
         self._booting = booting
         self.arrival_ns = now
+        self._due_ns = now if step == 0 else min(now, self._due_ns + advance * self._period_ns)
         if status & ENC_STATUS_GLITCH and last is not None:
             self.glitches += 1  # the node flags this reading as bad: hold the last good angles
         else:
@@ -268,13 +271,15 @@ class DeviceClient:
         ``latest``: when the host may have fallen behind, also take every frame already waiting,
         so a backlog collapses to its newest sample — acting on old samples would send commands
         for the past. The older samples count as ``superseded`` (and, by the counter, as missed).
-        "May have": not the next sample (counter step ≠ 1), or more than 1.5 periods since the last
-        one. Otherwise no newer sample can be queued yet (the device sends one per period), and
-        the frames behind this one (its TRUTH, the brake node's status) wait until after the
-        cycle's command has left instead of delaying it."""
+        "May have": not the next sample (counter step ≠ 1), or it arrived more than half a period
+        after the device's schedule says it could have (the lower envelope of the arrivals along
+        the sample grid: a host that is steadily slow drifts off it within a few cycles).
+        Otherwise no newer sample can be queued yet, and the frames behind this one (its TRUTH,
+        the brake node's status) wait until after the cycle's command has left instead of
+        delaying it. A drain that finds no newer sample re-anchors the schedule (the device's
+        clock may run slower than the nominal period)."""
         recv, handle, pc = self.bus.recv, self.handle, time.perf_counter
         k0 = self.k
-        prev = self.arrival_ns
         end = pc() + timeout
         left = timeout
         spin = self.spin
@@ -295,7 +300,7 @@ class DeviceClient:
             left = end - pc()
             if left <= 0.0:
                 return False
-        if latest and (self.step != 1 or self.arrival_ns - prev > self._behind_ns):
+        if latest and (self.step != 1 or self.arrival_ns - self._due_ns > self._period_ns // 2):
             n, resync = 0, self.step == 0
             while (msg := recv(0.0)) is not None:
                 if handle(msg):
@@ -304,6 +309,8 @@ class DeviceClient:
             if n:
                 self.superseded += n
                 self.step = 0 if resync else self.k - k0  # the advance over the whole backlog
+            else:
+                self._due_ns = self.arrival_ns  # not behind after all: this is the schedule now
         return True
 
     def wait_for_nodes(self, timeout: float = 2.0, nodes: Iterable[str] = NODES) -> dict[str, NodeInfo]:

@@ -100,6 +100,7 @@ class Hub:
         self._wake_r, self._wake_w = socket.socketpair()
         self._stopping = False
         self._port: HubPort | None = None  # the in-thread bus of attach()
+        self._closed = False
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -122,9 +123,7 @@ class Hub:
         lsock.listen(64)
         lsock.setblocking(False)
         self._listener = lsock
-        # select(2), not epoll: epoll rounds timeouts UP to whole ms, and an attached emulator
-        # waits in serve_once until 0.4 ms before each deadline (a few clients: select is cheap)
-        self._sel = selectors.SelectSelector()
+        self._sel = selectors.DefaultSelector()
         self._sel.register(lsock, selectors.EVENT_READ, None)
         self._wake_r.setblocking(False)
         self._sel.register(self._wake_r, selectors.EVENT_READ, None)
@@ -168,7 +167,8 @@ class Hub:
     def serve_once(self, timeout: float | None) -> None:
         """One round: wait up to ``timeout`` s (None: until something happens), serve what is ready."""
         sel = self._sel
-        assert sel is not None, "bind() first"
+        if sel is None or self._closed:
+            raise can.CanOperationError("the hub is not bound or already closed")
         pending = self._next_timeout()
         if pending is not None:
             timeout = pending if timeout is None else min(timeout, pending)
@@ -197,15 +197,26 @@ class Hub:
         sockets whenever it receives. One thread, so no GIL hand-off delays a frame."""
         if self._thread is not None:
             raise RuntimeError("the hub already serves in its own thread; connect as a client instead")
+        if self._closed:
+            raise RuntimeError("the hub is closed")
         if self._listener is None:
             self.bind()
+        if not isinstance(self._sel, selectors.SelectSelector):
+            # select(2), not epoll: epoll rounds timeouts UP to whole ms, and an attached emulator
+            # waits until 0.4 ms before each deadline (a handful of clients: select is cheap)
+            old, self._sel = self._sel, selectors.SelectSelector()
+            assert old is not None
+            for key in old.get_map().values():
+                self._sel.register(key.fileobj, key.events, key.data)
+            old.close()
         if self._port is None:
             self._port = HubPort(self)
         return self._port
 
     def _next_timeout(self) -> float | None:
         """Wake up in time to admit the next joining client."""
-        pending = [c.ready_at for c in self._clients.values() if c.raw and not c.joined]
+        pending = [c.ready_at for c in self._clients.values()
+                   if c.raw and not c.joined and c.ready_at != float("inf")]
         return max(0.0, min(pending) - time.monotonic()) if pending else None
 
     def _admit_joiners(self) -> None:
@@ -250,6 +261,9 @@ class Hub:
         log.info("client %s:%d disconnected (%s)", client.addr[0], client.addr[1], why)
 
     def _close_all(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         for client in list(self._clients.values()):
             self._drop(client, "hub stopping")
         if self._sel is not None:
@@ -428,7 +442,10 @@ class Hub:
 
 
 class HubPort(can.BusABC):
-    """The bus :meth:`Hub.attach` returns: sends publish at once, receives run the hub's loop."""
+    """The bus :meth:`Hub.attach` returns: sends publish at once, receives run the hub's loop.
+
+    One thread only — the hub's buffers and selector are not locked (python-can's
+    ``send_periodic`` or a ``Notifier`` on a second thread are not supported)."""
 
     def __init__(self, hub: Hub, max_queue: int = 100_000) -> None:
         self._hub = hub
@@ -447,8 +464,8 @@ class HubPort(can.BusABC):
                                     is_rx=True, channel=self._hub.channel))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            raise can.CanOperationError("the hub carries classical data frames only")
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.dlc > 8:
+            raise can.CanOperationError("the hub carries classical data frames (0..8 bytes) only")
         aid = msg.arbitration_id
         can_id = (b"%08X" % (aid & 0x1FFFFFFF)) if msg.is_extended_id else (b"%03X" % (aid & 0x7FF))
         self._hub._publish(None, can_id, bytes(msg.data[:msg.dlc]).hex().upper().encode())
@@ -467,6 +484,8 @@ class HubPort(can.BusABC):
                 return None, False
 
     def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
         super().shutdown()
         self._hub._port = None
         self._hub._close_all()

@@ -49,9 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "not in real time")
     p.add_argument("--lockstep-timeout", type=float, default=0.1, metavar="S",
                    help="lockstep: advance anyway after S seconds without a command (default 0.1)")
-    p.add_argument("--lead", type=float, default=400e-6, metavar="S",
+    p.add_argument("--lead", type=float, default=None, metavar="S",
                    help="real time: compute each sample S s before its deadline, send it AT the deadline "
-                   "(default 0.0004; commands later than that count for the next sample)")
+                   "(default 0.0004, at most 0.4 periods; later commands count for the next sample)")
     p.add_argument("--spin", type=float, default=0.0, metavar="S",
                    help="real time: poll the bus without blocking for the last S s before computing "
                    "(default 0: block); a blocked process wakes up to ~0.4 ms late on a VM")

@@ -41,17 +41,20 @@ class ClockStats:
 class RealTimeClock:
     """1/period Hz on absolute wall-clock deadlines (hybrid sleep + spin).
 
-    ``lead``: the sample is computed from ``deadline − lead`` and released at the deadline.
+    ``lead``: the sample is computed from ``deadline − lead`` and released at the deadline
+    (default min(0.4 ms, 0.4 · period)).
     ``spin``: for the last ``spin`` s before ``deadline − lead`` poll with zero timeout instead of
     blocking (a blocked process on these VMs wakes up to ~0.4 ms late, ~1 % of the time).
     The grid anchors at the first ``wait``: its sample is released one period after ``start``."""
 
     name = "realtime"
 
-    def __init__(self, period: float = 1e-3, lead: float = 400e-6, spin: float = 0.0,
+    def __init__(self, period: float = 1e-3, lead: float | None = None, spin: float = 0.0,
                  resync_after: int = 5) -> None:
         if not period > 0:
             raise ValueError(f"clock period must be > 0 s, got {period!r}")
+        if lead is None:  # 0.4 ms at 1 kHz (the plant step's p99 is ~0.2 ms), less for faster clocks
+            lead = min(400e-6, 0.4 * period)
         if not 0 <= lead < period:
             raise ValueError(f"lead time must be in [0, period), got {lead!r}")
         self.period = float(period)

@@ -147,21 +147,76 @@ def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
     assert not client.wait_encoder(0.05)
 
 
-def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair) -> None:
-    # the next sample, well within 1.5 periods: no newer one can be queued, so the TRUTH and
+class FakeClock:
+    """perf_counter_ns for the client, advanced by the test: host cycles of exact length."""
+
+    def __init__(self, monkeypatch) -> None:
+        import driver.client as client_mod
+
+        self.ns = 1_000_000_000
+        monkeypatch.setattr(client_mod.time, "perf_counter_ns", lambda: self.ns)
+
+
+def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair, monkeypatch) -> None:
+    # the next sample on the device's schedule: no newer one can be queued, so the TRUTH and
     # status behind it are not parsed before the command goes out; nothing is lost either
     dev, host = pair
+    clock = FakeClock(monkeypatch)
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
     assert client.wait_encoder(1.0)
+    clock.ns += 1_000_000
     encoder(dev, (4, 0, 0), 11)
     send(dev, IDS.truth, encode_truth(Truth((1.0, 0.0, 0.0), 11)))
-    time.sleep(0.005)  # both are queued when the host looks, but the host looks within 1.5 ms
-    client.arrival_ns = time.perf_counter_ns()  # as if sample 10 had arrived just now
+    time.sleep(0.005)  # both queued when the host looks
     assert client.wait_encoder(1.0) and (client.counter, client.step) == (11, 1)
     assert client.truth_frames == 0
     assert not client.wait_encoder(0.05)  # the next wait takes it
     assert client.truth_frames == 1 and client.truth[1] == 11
+
+
+def test_a_steadily_slow_host_still_acts_on_the_newest_sample(pair, monkeypatch) -> None:
+    # the device sends one sample per ms; the host's cycle takes 1.3 ms. Every gap the host sees
+    # is < 1.5 periods, yet one sample piles up every ~3 cycles: the schedule rule must notice
+    dev, host = pair
+    clock = FakeClock(monkeypatch)
+    t0 = clock.ns
+    client = DeviceClient(host)
+    sent, lags = 0, []
+    for _ in range(150):
+        while t0 + sent * 1_000_000 <= clock.ns:  # what the device has sent by now
+            encoder(dev, (0, 0, 0), sent & 0xFF)
+            sent += 1
+        deadline = time.monotonic() + 1.0
+        while not client.wait_encoder(0.05):  # the virtual bus delivers in its own time
+            assert time.monotonic() < deadline
+        lags.append(sent - 1 - client.k)  # samples between the newest sent and the one acted on
+        clock.ns += 1_300_000
+    assert max(lags[5:]) <= 1 and client.superseded > 0
+    assert client.k == sent - 1 - lags[-1]
+
+
+def test_a_drain_that_finds_nothing_re_anchors_the_schedule(pair, monkeypatch) -> None:
+    # a device whose clock runs 2 % slow: the arrivals drift off the nominal grid, a drain finds
+    # nothing newer and the schedule follows the device, so on-time samples are not drained
+    dev, host = pair
+    clock = FakeClock(monkeypatch)
+    client = DeviceClient(host)
+    drains = 0
+    for c in range(200):
+        encoder(dev, (0, 0, 0), c & 0xFF)
+        send(dev, IDS.truth, encode_truth(Truth((0.0, 0.0, 0.0), c & 0xFF)))
+        time.sleep(0.0005)
+        before = client.truth_frames
+        deadline = time.monotonic() + 1.0
+        while not client.wait_encoder(0.05):
+            assert time.monotonic() < deadline
+        drains += client.truth_frames > before  # its TRUTH was taken before the cycle: a drain
+        while client.bus.recv(0.0) is not None:  # the cycle's tail: the rest of the sample
+            pass
+        clock.ns += 1_020_000
+    assert client.superseded == 0
+    assert 1 <= drains <= 20  # once per ~25 samples (0.5 ms / 20 µs), not every sample
 
 
 def test_reboot_is_noticed_and_resynchronises(pair) -> None:

@@ -25,13 +25,14 @@ def test_wait_returns_lead_before_and_release_at_the_deadline() -> None:
         # before the deadline (lower bounds: they cannot flake on a slow machine)
         assert woke >= deadline - 400_000
         assert out >= deadline and late >= 0.0
-        if late < 0.5e-3:  # on the grid unless the machine stalled past the resync limit
+        if clk.stats.resyncs == 0:  # on the grid unless the machine stalled past the resync limit
             assert deadline - anchor == pytest.approx(k * 1_000_000, abs=2_000_000)
     assert clk.stats.cycles == 29
 
 
 def test_spin_polls_without_blocking_before_it_computes() -> None:
-    clk = RealTimeClock(1e-3, lead=300e-6, spin=500e-6)
+    # a wide spin window (8 of 10 ms), so a slow wake-up cannot skip it
+    clk = RealTimeClock(10e-3, lead=1e-3, spin=8e-3)
     timeouts: list[float] = []
 
     def poll(timeout: float) -> bool:
@@ -45,7 +46,7 @@ def test_spin_polls_without_blocking_before_it_computes() -> None:
     clk.release()
     assert 0.0 in timeouts  # the spin window polls with zero timeout
     blocking = [t for t in timeouts if t > 0]
-    assert blocking and max(blocking) <= 1e-3 - 300e-6 - 500e-6 + 1e-6  # blocks only before the window
+    assert blocking and max(blocking) <= 10e-3 - 1e-3 - 8e-3 + 1e-6  # blocks only before the window
 
 
 def test_release_without_wait_is_an_error() -> None:
@@ -64,3 +65,9 @@ def test_lockstep_release_is_immediate() -> None:
     clk = LockstepClock(timeout=0.0)
     clk.wait(lambda t: True)
     assert clk.release() == 0.0
+
+
+def test_the_default_lead_fits_fast_clocks() -> None:
+    # 0.4 ms at 1 kHz; a 2.5 kHz scenario (0.4 ms period) still gets a clock, with 0.4 periods
+    assert RealTimeClock(1e-3)._lead_ns == 400_000
+    assert RealTimeClock(4e-4)._lead_ns == 160_000

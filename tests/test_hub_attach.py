@@ -23,12 +23,14 @@ def attached():
         # python-can's constructor waits for the handshake answers the hub gives while it is served
         box: dict = {}
         t = threading.Thread(target=lambda: box.update(
-            bus=can.Bus(interface="socketcand", host="127.0.0.1", port=hub.port, channel="vcan0")))
+            bus=can.Bus(interface="socketcand", host="127.0.0.1", port=hub.port, channel="vcan0")),
+            daemon=True)
         t.start()
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 10.0
         while t.is_alive() and time.monotonic() < end:
             port_bus.recv(0.01)  # drives the hub (accept, handshake) in this thread
         t.join(1.0)
+        assert not t.is_alive() and "bus" in box, "python-can's client did not get through the handshake"
         client = box["bus"]
         settle = time.monotonic() + 0.2  # past the join delay
         while time.monotonic() < settle:
@@ -96,11 +98,24 @@ def test_attach_refuses_a_hub_serving_in_its_own_thread() -> None:
         hub.stop()
 
 
-def test_remote_frames_are_refused() -> None:
+def test_remote_and_long_frames_are_refused() -> None:
     hub = Hub(port=0)
     port_bus = hub.attach()
     try:
         with pytest.raises(can.CanOperationError, match="classical data frames"):
             port_bus.send(can.Message(arbitration_id=0x10, is_remote_frame=True, is_extended_id=False))
+        with pytest.raises(can.CanOperationError, match="0..8 bytes"):
+            port_bus.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes(12), check=False))
     finally:
         port_bus.shutdown()
+
+
+def test_shutdown_twice_is_harmless_and_a_closed_hub_says_so() -> None:
+    hub = Hub(port=0)
+    port_bus = hub.attach()
+    port_bus.shutdown()
+    port_bus.shutdown()
+    with pytest.raises(RuntimeError, match="closed"):
+        hub.attach()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        hub.serve_once(0.0)

@@ -72,6 +72,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def _default_cpu() -> int:
+    if not hasattr(os, "sched_getaffinity"):  # not Linux: no pinning
+        return -1
     cpus = sorted(os.sched_getaffinity(0))
     return cpus[-1] if len(cpus) > 1 else -1
 

@@ -113,24 +113,26 @@ def _send_child(port: int, duration: float, avoid_cpu: int | None) -> None:
 
 def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
     """Arrival jitter of a do-nothing 1 kHz sender in another process (receiver pinned to ``cpu``)."""
-    with socket.socket() as ls:
-        ls.bind(("127.0.0.1", 0))
-        ls.listen(1)
-        ls.settimeout(30.0)
-        child = subprocess.Popen([sys.executable, "-c",
-                                  "import sys; from tools.machine_floor import _send_child; "
-                                  "_send_child(int(sys.argv[1]), float(sys.argv[2]), "
-                                  "None if sys.argv[3] == '-' else int(sys.argv[3]))",
-                                  str(ls.getsockname()[1]), str(duration), "-" if cpu is None else str(cpu)],
-                                 cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        conn, _ = ls.accept()
-    old = os.sched_getaffinity(0)
-    if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
     timing = LoopTiming(1e-3)
     pc = time.perf_counter_ns
-    pending = b""
+    old = os.sched_getaffinity(0) if cpu is not None else None
+    child = conn = None
     try:
+        with socket.socket() as ls:
+            ls.bind(("127.0.0.1", 0))
+            ls.listen(1)
+            ls.settimeout(30.0)
+            child = subprocess.Popen([sys.executable, "-c",
+                                      "import sys; from tools.machine_floor import _send_child; "
+                                      "_send_child(int(sys.argv[1]), float(sys.argv[2]), "
+                                      "None if sys.argv[3] == '-' else int(sys.argv[3]))",
+                                      str(ls.getsockname()[1]), str(duration),
+                                      "-" if cpu is None else str(cpu)],
+                                     cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+            conn, _ = ls.accept()
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        pending = b""
         conn.setblocking(False)
         while True:
             try:
@@ -146,9 +148,16 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
             if n:  # several lines in one read: the earlier ones were late, count them as missed
                 timing.record(now, now, n)
     finally:
-        conn.close()
-        os.sched_setaffinity(0, old)
-        child.wait(10)
+        if conn is not None:
+            conn.close()
+        if old is not None:
+            os.sched_setaffinity(0, old)
+        if child is not None:
+            try:
+                child.wait(10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
     out = timing.summary()
     return {"cycles": out["cycles"], "period_jitter_us": out["period_jitter_us"],
             "missed_frames": out["missed_frames"], "duration_s": duration}

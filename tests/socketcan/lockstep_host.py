@@ -15,6 +15,7 @@ from driver.protocol import BrakeCommand, NodeIds, decode_encoder, encode_brake_
 from firmware_sim.emulator import Emulator
 
 ANSWER_TIMEOUT = 30.0  # s; generous: inside the emulated guest everything is slow
+TAIL_TIMEOUT = 1.0  # s; the last tick's frames are on the bus before finish() looks
 Vec3 = tuple[float, float, float]
 
 
@@ -35,8 +36,9 @@ class RecordingBus:
 
 class LockstepHost:
     """The host side; ``frames`` holds ``(tick, msg)`` for every device frame received, where ``tick``
-    is the device sample whose computation sent it (frames after ENCODER k and up to ENCODER k+1 come
-    from tick k, because one socket's frames arrive in order)."""
+    is the device sample whose computation sent it: tick k sends ENCODER k+1 first, then the brake
+    node's frames of sample k, so the frames after ENCODER k+1 and before the next ENCODER come from
+    tick k (one socket's frames arrive in order); ENCODER k itself is recorded under k."""
 
     def __init__(self, emu: Emulator, bus: can.BusABC, ids: NodeIds) -> None:
         self.emu, self.bus, self.ids = emu, bus, ids
@@ -57,7 +59,7 @@ class LockstepHost:
                 s = decode_encoder(bytes(msg.data))
                 assert s.counter == k & 0xFF, f"ENCODER counter {s.counter}, expected sample {k}"
                 self.encoder.append(s)
-                self._tick = k
+                self._tick = k - 1
                 self.frames.append((k, msg))
                 return
             self.frames.append((self._tick, msg))
@@ -77,5 +79,7 @@ class LockstepHost:
         self.emu.run_for(1)
 
     def finish(self, n: int) -> None:
-        """After ``n`` steps: collect the frames of the last tick (up to ENCODER n)."""
+        """After ``n`` steps: the frames of the last tick (ENCODER n, then the brake node's)."""
         self.wait_encoder(n)
+        while (msg := self.bus.recv(TAIL_TIMEOUT)) is not None:  # already sent: they follow at once
+            self.frames.append((self._tick, msg))
