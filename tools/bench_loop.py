@@ -71,6 +71,10 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
 
 
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)  # progress: stdout carries the JSON
+
+
 def _default_cpu() -> int:
     if not hasattr(os, "sched_getaffinity"):  # not Linux: no pinning
         return -1
@@ -116,7 +120,9 @@ def run(args: argparse.Namespace) -> dict:
     if args.floor > 0:  # the same machine, the same minute, nothing else running yet
         from tools.machine_floor import chain_probe, probe
 
+        _say(f"bench loop: machine floor, one process ({args.floor:g} s)")
         floor = probe(args.floor)
+        _say(f"bench loop: machine floor, two processes ({args.floor:g} s)")
         chain = chain_probe(args.floor, cpu)
     sim_timing = ["--spin", str(args.sim_spin)]
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
@@ -171,6 +177,7 @@ def run(args: argparse.Namespace) -> dict:
                 break
         else:
             raise RuntimeError("the emulator exited before running")
+        _say(f"bench loop: daemon against the emulator ({args.duration:g} s)")
         summary = daemon.run(duration=args.duration)
     finally:
         sim_out = stop_child(sim) if sim is not None else ""
