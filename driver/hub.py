@@ -215,9 +215,10 @@ class Hub:
 
     def _next_timeout(self) -> float | None:
         """Wake up in time to admit the next joining client."""
-        pending = [c.ready_at for c in self._clients.values()
-                   if c.raw and not c.joined and c.ready_at != float("inf")]
-        return max(0.0, min(pending) - time.monotonic()) if pending else None
+        # runs on every poll of an attached emulator: keep it a single pass, no list
+        first = min((c.ready_at for c in self._clients.values() if c.raw and not c.joined),
+                    default=float("inf"))
+        return None if first == float("inf") else max(0.0, first - time.monotonic())
 
     def _admit_joiners(self) -> None:
         if all(c.joined or not c.raw for c in self._clients.values()):

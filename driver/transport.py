@@ -29,11 +29,14 @@ from __future__ import annotations
 import argparse
 import logging
 import socket
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from driver.protocol import NodeIds
+
+if TYPE_CHECKING:
+    from driver.hub import Hub
 
 DEFAULT_INTERFACE = "socketcand"
 DEFAULT_CHANNEL = "vcan0"
@@ -121,7 +124,7 @@ def describe(cfg: dict[str, Any]) -> str:
     return text
 
 
-def _hub_check(cfg: dict[str, Any], start_hub: bool, attach: bool = False) -> Any:
+def _hub_check(cfg: dict[str, Any], start_hub: bool, attach: bool = False) -> Hub | None:
     """None if a hub listens (or one was started in a thread); the bound hub to ``attach`` to."""
     host, port = cfg["host"], int(cfg["port"])
     try:

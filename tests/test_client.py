@@ -212,8 +212,8 @@ def test_a_drain_that_finds_nothing_re_anchors_the_schedule(pair, monkeypatch) -
         while not client.wait_encoder(0.05):
             assert time.monotonic() < deadline
         drains += client.truth_frames > before  # its TRUTH was taken before the cycle: a drain
-        while client.bus.recv(0.0) is not None:  # the cycle's tail: the rest of the sample
-            pass
+        leftover = sum(1 for _ in iter(lambda: client.bus.recv(0.0), None))  # the cycle's tail
+        assert leftover <= 1  # at most this sample's TRUTH, if no drain took it
         clock.ns += 1_020_000
     assert client.superseded == 0
     assert 1 <= drains <= 20  # once per ~25 samples (0.5 ms / 20 µs), not every sample

@@ -56,6 +56,11 @@ def recv_id(host: can.BusABC, can_id: int, timeout: float = 5.0, keep: list | No
     raise AssertionError(f"no frame 0x{can_id:X} within {timeout} s")
 
 
+def drain(bus: can.BusABC) -> int:
+    """Throw away every frame already received; returns how many."""
+    return sum(1 for _ in iter(lambda: bus.recv(0.0), None))
+
+
 def currents_for(i: int) -> tuple[float, float, float]:
     return (0.02 * (i % 7), 0.03 * (i % 5), 0.01 * (i % 11))
 
@@ -262,8 +267,7 @@ def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(buses) -> 
     emu.begin()
     with_status = 0
     for _ in range(40):  # the brake node reports its status every 10 samples
-        while host.recv(0.0) is not None:
-            pass
+        drain(host)
         emu.run_for(1)
         sample = []
         while (m := host.recv(0.2 if not sample else 0.0)) is not None:

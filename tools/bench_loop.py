@@ -102,9 +102,17 @@ def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) 
                             preexec_fn=setup if (rt_priority or avoid_cpu is not None) else None)
 
 
+#: the issue's targets on this machine (goals: 150 µs, 50 µs, 0.01 %)
+TARGETS = {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1}
+
+
+def _jitter_ok(t: dict) -> bool:
+    return t["period_jitter_us"]["p99"] <= TARGETS["jitter_p99_us"]
+
+
 def _meets(t: dict) -> bool:
-    return (t["compute_us"]["p99"] <= 200 and t["period_jitter_us"]["p99"] <= 100
-            and t["overrun_pct"] <= 0.1)
+    return (t["compute_us"]["p99"] <= TARGETS["compute_p99_us"] and _jitter_ok(t)
+            and t["overrun_pct"] <= TARGETS["overrun_pct"])
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -202,7 +210,7 @@ def run(args: argparse.Namespace) -> dict:
         "emulator_max_late_ms": float(done.group(2)) if done else None,
         "loadavg_before": load_before,
         "loadavg_after": os.getloadavg(),
-        "targets": {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1},
+        "targets": dict(TARGETS),
         "machine_floor": floor,
         "chain_floor": chain,
     }
@@ -210,5 +218,5 @@ def run(args: argparse.Namespace) -> dict:
     if floor is not None:
         out["machine_floor_meets_targets"] = _meets(floor)
     if chain is not None:
-        out["chain_floor_meets_jitter_target"] = chain["period_jitter_us"]["p99"] <= 100
+        out["chain_floor_meets_jitter_target"] = _jitter_ok(chain)
     return out
