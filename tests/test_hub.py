@@ -171,6 +171,7 @@ def test_slow_reader_does_not_block_others(hub: Hub, monkeypatch: pytest.MonkeyP
         x.join()
     n = 30000  # 1.2 MB of frames: far more than the sleeper's kernel buffers + MAX_OUTBUF
     counted = []
+    progress = [0]
 
     def read_all() -> None:
         reader.s.settimeout(10.0)
@@ -180,13 +181,18 @@ def test_slow_reader_does_not_block_others(hub: Hub, monkeypatch: pytest.MonkeyP
             if not chunk:
                 break
             total += chunk.count(b">")
+            progress[0] = total
         counted.append(total)
 
-    t = threading.Thread(target=read_all)
+    t = threading.Thread(target=read_all, daemon=True)
     t.start()
-    for _ in range(n // 100):
+    for i in range(n // 100):
         sender.send("< send 222 8 1 2 3 4 5 6 7 8 >" * 100)
-        time.sleep(0.001)  # paced so the reading thread keeps up (the GIL is shared with the hub)
+        # paced by the reader (it shares the GIL with the hub and this loop): it stays within
+        # ~100 kB of the sender, well inside MAX_OUTBUF, while the sleeper falls 1.2 MB behind
+        end = time.monotonic() + 10.0
+        while (i + 1) * 100 - progress[0] > 2500 and t.is_alive() and time.monotonic() < end:
+            time.sleep(0.001)
     t.join(20)
     assert counted == [n]  # the reading client lost nothing
     assert hub.stats.dropped > 0  # the one that never reads had frames dropped; the hub did not stall
