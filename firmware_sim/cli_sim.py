@@ -153,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
     _low_latency()
     gc.collect()
     gc.freeze()  # ecosystem-notes §6: the setup heap is never scanned again
+    # and no automatic collection: one triggered by an allocation in the send (can.Message, the
+    # hub's frame text) delayed every 10th ENCODER frame by 0.1-0.3 ms in some runs (gen-1 every
+    # 10 gen-0). The emulator collects gen 0 itself right after each sample's frames have gone out
+    gc.disable()
     wall0 = time.monotonic()
     emu.start(args.duration)
     next_status = wall0 + args.status_every

@@ -35,6 +35,7 @@ import can
 import numpy as np
 
 from driver.protocol import NodeIds, Truth, encode_truth
+from driver.rt import idle_collect
 from estimator.kinematics import WorkspaceError
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario, paper_scenarios
@@ -239,6 +240,8 @@ class Emulator:
         frames = self._tick()
         clock.release()
         self._send(frames)
+        if self.realtime:  # the slack after the send: where a collection delays no frame (see run_sim)
+            idle_collect()
 
     def _tick(self) -> list[Frame]:
         """Sample k's computation (nothing sent): returns sample k+1's frames, ENCODER first."""

@@ -111,7 +111,8 @@ class EncoderNode:
         if self.state == NODE_BOOT and self.n >= self.boot_samples:
             self.state = NODE_OPERATIONAL
             self._announce = True
-        if self._announce or self.n % self.hb_every == 0:
+        announced = self._announce
+        if announced:  # a state change goes ahead of the sample it applies to
             out.append(self.heartbeat())
             self._announce = False
         counter = None
@@ -129,5 +130,9 @@ class EncoderNode:
             counter = self.counter
             out.append((self.ids.encoder, encode_encoder(EncoderSample(wire, counter, status))))
             self.counter = (counter + 1) & 0xFF
+        # the periodic heartbeat after it: the host's loop is clocked by the ENCODER frame, and a
+        # frame ahead of it made every 100th sample ~0.1 ms late at the host (bench loop)
+        if not announced and self.n % self.hb_every == 0:
+            out.append(self.heartbeat())
         self.n += 1
         return out, counter

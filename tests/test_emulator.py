@@ -265,14 +265,54 @@ def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(buses) -> 
     ids = NodeIds()
     emu = Emulator(dev, 1, ids=ids, clock="lockstep", lockstep_timeout=0.0)
     emu.begin()
-    with_status = 0
-    for _ in range(40):  # the brake node reports its status every 10 samples
+    with_status = periodic = 0
+    state = None
+    for _ in range(210):  # the brake node reports its status every 10 samples, heartbeats every 100
         drain(host)
         emu.run_for(1)
         sample = []
         while (m := host.recv(0.2 if not sample else 0.0)) is not None:
-            sample.append(m.arbitration_id)
-        own = [a for a in sample if a != ids.heartbeat_encoder]
-        assert own[0] == ids.encoder, [hex(a) for a in sample]
-        with_status += ids.brake_status in own
-    assert with_status >= 3
+            sample.append(m)
+        ids_ = [m.arbitration_id for m in sample]
+        if sample[0].arbitration_id == ids.heartbeat_encoder:  # only a state change may go first
+            new = decode_heartbeat(bytes(sample[0].data)).state
+            assert new != state, [hex(a) for a in ids_]
+            state, ids_ = new, ids_[1:]
+        elif ids.heartbeat_encoder in ids_:
+            periodic += 1
+        assert ids_[0] == ids.encoder, [hex(a) for a in ids_]
+        with_status += ids.brake_status in ids_
+    assert with_status >= 15 and periodic >= 2
+
+
+def test_the_realtime_emulator_collects_garbage_after_each_send(buses) -> None:
+    # `haptics sim` turns automatic collection off (a collection inside a send delayed frames):
+    # the emulator must then collect gen 0 itself, in the slack after each sample's frames
+    import gc
+
+    from driver.rt import GC_IDLE_THRESHOLD
+
+    dev, host = buses
+    ids = NodeIds()
+    emu = Emulator(dev, 1, ids=ids, clock="realtime")
+    was = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        emu.start()
+        t0 = time.monotonic()
+        peak = 0
+        while time.monotonic() - t0 < 0.5:
+            m = host.recv(0.1)
+            if m is not None and m.arbitration_id == ids.encoder:
+                send_cmd(host, ids, (0.0, 0.0, 0.0), emu.k)
+            peak = max(peak, gc.get_count()[0])
+        emu.stop()
+        ticks = emu.k
+    finally:
+        if was:
+            gc.enable()
+    assert emu.thread_error is None and ticks > 100
+    # each tick allocates tens to hundreds of objects; without collections the count would pass
+    # ticks × that, far above the idle threshold plus one tick's worth
+    assert peak < 3 * GC_IDLE_THRESHOLD

@@ -148,3 +148,16 @@ def test_glitch_jumps_one_joint_and_flags_it() -> None:
 def test_bad_resolution_is_refused(bits) -> None:
     with pytest.raises(ValueError, match="bits"):
         EncoderNode(IDS, bits=bits)
+
+
+def test_a_state_change_precedes_its_sample_and_the_periodic_heartbeat_follows() -> None:
+    # the ENCODER frame clocks the host's loop: nothing routine may queue ahead of it, while a
+    # new state (boot, operational) must be known before the sample it applies to
+    node = EncoderNode(IDS, bits=14, boot_samples=4)
+    order = {}
+    for n in range(201):
+        frames, _ = node.tick((0.1, -0.2, 0.3))
+        order[n] = ["hb" if i == IDS.heartbeat_encoder else "enc" for i, _ in frames]
+    assert order[0] == ["hb", "enc"] and order[4] == ["hb", "enc"]  # BOOT, then OPERATIONAL
+    assert order[100] == ["enc", "hb"] and order[200] == ["enc", "hb"]
+    assert all(order[n] == ["enc"] for n in order if n not in (0, 4, 100, 200))
