@@ -130,10 +130,6 @@ class DeviceClient:
         self._due_ns = 0
         #: [s] before the next sample is due, stop blocking and poll the bus (0: always block)
         self.spin = 0.0
-        #: called once per wait, ``warm_lead`` s before the next sample is due, while polling
-        #: (the daemon's throwaway step that brings the cycle's code and data back into cache)
-        self.warm: Callable[[], object] | None = None
-        self.warm_lead = 0.0
         # other frames
         self.brake_status: BrakeStatus | None = None
         self.truth: tuple[Vec3, int] | None = None
@@ -291,14 +287,9 @@ class DeviceClient:
             if spin > 0.0 and self.arrival_ns:
                 # block only until shortly before the next sample is due, then poll: a thread
                 # woken from a blocking wait runs late and cold on these VMs (hybrid wait)
-                due = (self._due_ns + self._period_ns) * 1e-9
                 block = min(left, (self.arrival_ns + self._period_ns) * 1e-9 - spin - pc())
                 msg = recv(block) if block > 0.0 else None
-                warm, warm_at = self.warm, due - self.warm_lead
                 while msg is None and pc() < end:
-                    if warm is not None and pc() >= warm_at:
-                        warm()
-                        warm = None
                     msg = recv(0.0)
             else:
                 msg = recv(left if left > 0.0 else 0.0)

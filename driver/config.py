@@ -49,8 +49,7 @@ _SCENE_KEYS = {
 }
 _SECTIONS = {
     "device": {"node_base", "encoder_bits", "firmware", "heartbeat_timeout", "gravity"},
-    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu", "spin",
-             "warm"},
+    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu", "spin"},
     "velocity": {"filter", "q"},
     "observer": {"kind", "gain"},
     "scene": {"type"} | set().union(*_SCENE_KEYS.values()),
@@ -71,7 +70,6 @@ class DaemonConfig:
     stale_limit: float = 0.010  # [s] without a fresh encoder sample -> brakes zero
     frame_timeout: float = 0.002  # [s] after the last frame before the timer fallback fires
     spin: float = 0.0003  # [s] before the next frame is due, poll instead of blocking (0: block)
-    warm: float = 0.0001  # [s] before the next frame is due, a throwaway step warms the cache (0: off)
     budget: float | None = None  # [s] compute time that counts as an overrun (None: dt)
     status_every: float = 2.0  # [s], 0: no status lines
     rt_priority: int = 0  # SCHED_FIFO priority, 0: off
@@ -269,8 +267,6 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         kw["status_every"] = _number(lp["status_every"], "loop.status_every", nonneg=True)
     if "spin" in lp:
         kw["spin"] = _number(lp["spin"], "loop.spin", nonneg=True)
-    if "warm" in lp:
-        kw["warm"] = _number(lp["warm"], "loop.warm", nonneg=True)
     if "rt_priority" in lp:
         kw["rt_priority"] = _integer(lp["rt_priority"], "loop.rt_priority", 0, 99, " (0: off)")
     if "cpu" in lp:
@@ -280,8 +276,6 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         raise _fail("loop.stale_limit", f"at least one period (loop.dt = {dt} s)", kw.get("stale_limit"))
     if kw.get("spin", DaemonConfig.spin) >= dt:
         raise _fail("loop.spin", f"less than one period (loop.dt = {dt} s)", kw.get("spin"))
-    if kw.get("warm", DaemonConfig.warm) >= dt:
-        raise _fail("loop.warm", f"less than one period (loop.dt = {dt} s)", kw.get("warm"))
     if kw.get("frame_timeout", DaemonConfig.frame_timeout) < dt:
         raise _fail("loop.frame_timeout", f"at least one period (loop.dt = {dt} s)", kw.get("frame_timeout"))
 

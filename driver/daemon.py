@@ -113,12 +113,6 @@ class Daemon:
                                    firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt)
         self.client.spin = cfg.spin
         self.step = build_step(cfg, velocity)
-        # a throwaway step shortly before each frame is due keeps the step's code and data in
-        # cache: a step that follows 0.9 ms of polling runs cold, ~1.7× slower (bench loop)
-        self._warm_state = self._warm_meas = None
-        self.warm_steps = self.warm_errors = 0
-        if cfg.warm > 0.0:
-            self.client.warm, self.client.warm_lead = self._warm, cfg.warm
         scn = cfg.scenario
         self.x_guess = scn.start if scn is not None else HOME
         self.timing = LoopTiming(cfg.dt, cfg.budget)
@@ -275,7 +269,6 @@ class Daemon:
                     cur[0], cur[1], cur[2], *self._truth_row(client.counter), c * 1e-3,
                     (arrival - prev_arrival) * 1e-3 if stepped == 1 else np.nan)
                 prev_arrival = arrival
-                self._warm_state, self._warm_meas = state, meas
                 self._row_counter = client.counter
                 last_fresh = arrival
                 timer_next = arrival + frame_timeout_ns
@@ -300,16 +293,6 @@ class Daemon:
                 client.raise_missing(("brake",), cfg.heartbeat_timeout)
             if end is not None and pc() >= end:
                 break
-
-    def _warm(self) -> None:
-        """The step on the last state and measurement, result discarded (the step is pure)."""
-        if self._warm_state is None:
-            return
-        self.warm_steps += 1
-        try:
-            self.step.step(self._warm_state, self._warm_meas)
-        except Exception:  # the cycle's own step reports it
-            self.warm_errors += 1
 
     def _drain_tail(self, max_frames: int = 50) -> None:
         """Frames already received after the last cycle (its TRUTH frame) still reach the telemetry."""
@@ -375,8 +358,6 @@ class Daemon:
             "telemetry_dropped": self.writer.dropped,
             "send_errors": self.client.send_errors,
             "step_errors": self.step_errors,
-            "warm_steps": self.warm_steps,
-            "warm_errors": self.warm_errors,
             "client": self.client.counters(),
             "rt": None if self.rt_state is None else {
                 "fifo": self.rt_state.fifo, "cpu": self.rt_state.cpu, "warnings": self.rt_state.warnings},

@@ -287,27 +287,3 @@ def test_close_shuts_down_an_owned_bus() -> None:
     with pytest.raises(can.CanOperationError):
         bus.send(can.Message(arbitration_id=1, is_extended_id=False))
     peer.shutdown()
-
-
-def test_the_warm_call_runs_once_per_wait_before_the_sample_is_due(pair) -> None:
-    # spin 0.9 ms, warm 0.3 ms: the wait blocks until 0.1 ms after a sample, polls, and calls
-    # warm() once 0.7 ms after it (the next is due at 1 ms); here warm() itself "sends" the next
-    dev, host = pair
-    client = DeviceClient(host)
-    client.spin, client.warm_lead = 0.0009, 0.0003
-    calls: list[float] = []
-
-    def warm() -> None:
-        calls.append(time.perf_counter())
-        encoder(dev, (4 * len(calls), 0, 0), 10 + len(calls))
-
-    client.warm = warm
-    encoder(dev, (0, 0, 0), 10)
-    assert client.wait_encoder(1.0) and calls == []  # no schedule yet: nothing to warm before
-    for n in range(1, 6):
-        due = (client._due_ns + client._period_ns) * 1e-9
-        assert client.wait_encoder(1.0) and client.counter == 10 + n
-        assert len(calls) == n and calls[-1] >= due - 0.0003
-    client.spin = 0.0  # a blocking wait never polls, so never warms
-    encoder(dev, (0, 0, 0), 20)
-    assert client.wait_encoder(1.0) and len(calls) == 5

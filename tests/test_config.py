@@ -86,8 +86,6 @@ BAD = [
     ({"loop": {"cpu": -1}}, "loop.cpu", "integer"),
     ({"loop": {"spinning": 1}}, "loop.spinning", "unknown"),
     ({"loop": {"spin": 0.002}}, "loop.spin", "less than one period"),
-    ({"loop": {"warm": 0.001}}, "loop.warm", "less than one period"),
-    ({"loop": {"warm": -1e-4}}, "loop.warm", "number ≥ 0"),
     ({"device": {"node_base": 0x105}}, "device.node_base", "multiple of 0x10"),
     ({"device": {"encoder_bits": 20}}, "device.encoder_bits", "1..16"),
     ({"device": {"firmware": [0, 1]}}, "device.firmware", "[major, minor, patch]"),

@@ -1,8 +1,8 @@
-"""The daemon's step is a pure function of (state, measurement): a throwaway call changes nothing.
+"""The host's step is a pure function of (state, measurement): a throwaway call changes nothing.
 
-The daemon's cache-warming call (``loop.warm``) runs the step on the last state and measurement
-and discards the result; this is safe only if no call mutates shared state (preallocated
-buffers, caches, observer or brake-map state)."""
+The daemon, the offline runner and the HIL tests share one ControlStep; replaying, comparing
+inputs (``compare_inputs``) or re-running a cycle is safe only if no call mutates shared state
+(preallocated buffers, caches, observer or brake-map state)."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def _run(step, meas, x0, throwaway: bool, desired=None) -> list:
     out = []
     for m in meas[1:]:
         F_d = None if desired is None else desired(m.t)
-        if throwaway:  # what the daemon's warm-up does: the last state with the last measurement
+        if throwaway:  # an extra call on the last state with the last measurement
             step.step(state, out[-1][2] if out else meas[0], F_d)
         state, cmd, tel = step.step(state, m, F_d)
         out.append((cmd, tel, m))

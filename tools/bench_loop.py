@@ -25,9 +25,7 @@ the whole chain, and a loaded machine shows up in it first — hence the load av
 Defaults (each measured to help here, 2 vCPUs): the daemon's loop pinned to the last CPU and the
 emulator kept off it; both poll instead of blocking before their deadlines (``--spin``,
 ``--sim-spin``: a blocked process on this VM wakes up to ~0.4 ms late about 1 % of the time);
-normal priority (SCHED_FIFO made both worse: a FIFO spinner starves the kernel's own work);
-the daemon's throwaway step 0.1 ms before each frame is due (``--warm``: a step that follows
-0.9 ms of polling runs ~1.7× slower than back-to-back steps; warmed, compute p50 falls ~10–15 µs).
+normal priority (SCHED_FIFO made both worse: a FIFO spinner starves the kernel's own work).
 """
 
 from __future__ import annotations
@@ -41,7 +39,6 @@ import sys
 import time
 from pathlib import Path
 
-from driver.config import DaemonConfig
 from tools.children import stop_child
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,9 +60,6 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin", type=float, default=0.0009, metavar="S",
                    help="the daemon's loop.spin: poll instead of blocking this long before a frame is due "
                    "(default 0.0009; 0: block)")
-    p.add_argument("--warm", type=float, default=DaemonConfig.warm, metavar="S",
-                   help="the daemon's loop.warm: this long before a frame is due, a throwaway step "
-                        "brings the step back into cache (default %(default)s; 0: off)")
     p.add_argument("--sim-spin", type=float, default=0.00055, metavar="S",
                    help="the emulator's --spin: poll instead of blocking this long before it computes a "
                    "sample (default 0.00055; 0: block)")
@@ -159,8 +153,7 @@ def run(args: argparse.Namespace) -> dict:
         scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
         cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
                             "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
-                                     "spin": args.spin, "warm": args.warm,
-                                     **({"cpu": cpu} if cpu is not None else {})}})
+                                     "spin": args.spin, **({"cpu": cpu} if cpu is not None else {})}})
         hub_args = ["--start-hub"] if args.hub == "emulator" else []
         if args.hub == "emulator":  # the emulator (and its hub) first; the daemon joins it
             sim = _spawn(["sim", "--port", str(port), *hub_args, *sim_timing,
