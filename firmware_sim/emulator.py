@@ -25,6 +25,7 @@ keeps sending heartbeats so the host sees the fault. ``error`` holds the excepti
 
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 import time
@@ -156,6 +157,9 @@ class Emulator:
         if self._begun:
             return
         self._begun = True
+        # the first integration loads the plant's compiled kernels (~15-40 ms): do it now, on a
+        # copy, so sample 1 is not late by it (the operator is stateless)
+        apply_brakes(copy.deepcopy(self.plant), self.dt, self.operator, (0.0, 0.0, 0.0))
         self._wall0 = time.perf_counter()
         self.clock.start()
         self._send(self._sample())

@@ -316,3 +316,23 @@ def test_the_realtime_emulator_collects_garbage_after_each_send(buses) -> None:
     # each tick allocates tens to hundreds of objects; without collections the count would pass
     # ticks × that, far above the idle threshold plus one tick's worth
     assert peak < 3 * GC_IDLE_THRESHOLD
+
+
+def test_the_first_realtime_sample_compiles_nothing(monkeypatch, buses) -> None:
+    # loading the plant's compiled kernels took 15-40 ms on the first sample (late by that much):
+    # begin() does it before the clock starts, so the first tick's numba dispatch finds them ready
+    from numba.core.dispatcher import Dispatcher
+
+    dev, _ = buses
+    emu = Emulator(dev, 3, clock="realtime")
+    emu.begin()
+    calls = []
+    orig = Dispatcher._compile_for_args
+
+    def counting(self, *args, **kw):
+        calls.append(self.py_func.__qualname__)
+        return orig(self, *args, **kw)
+
+    monkeypatch.setattr(Dispatcher, "_compile_for_args", counting)
+    emu._tick()
+    assert calls == []
