@@ -244,8 +244,7 @@ class Emulator:
         frames = self._tick()
         clock.release()
         self._send(frames)
-        if self.realtime:  # the slack after the send: where a collection delays no frame (see run_sim)
-            idle_collect()
+        idle_collect()  # in the slack after the send, where it delays no frame (`haptics sim` turns gc off)
 
     def _tick(self) -> list[Frame]:
         """Sample k's computation (nothing sent): returns sample k+1's frames, ENCODER first."""

@@ -16,6 +16,7 @@ from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation
 from estimator.scenario import paper_scenarios
 from estimator.sensing import decode_wire
+from firmware_sim.encoder_node import quantise, to_wire
 from tools.runner import host_brake_map, observer_for, scenario_params
 
 CONFIGS = {
@@ -36,8 +37,7 @@ def _measurements(step, x0, n: int = 300) -> list[Measurement]:
     for k in range(n):
         a = 0.02 * math.sin(2 * math.pi * 3.0 * k * 1e-3)
         th = (th0[0] + a, th0[1] - 0.7 * a, th0[2] + 0.4 * a)
-        counts = tuple(round(t / (2 * math.pi / 65536) / 4) * 4 for t in th)  # 14-bit grid on the wire
-        out.append(Measurement(k * 1e-3, tuple(decode_wire(c, 14) for c in counts)))
+        out.append(Measurement(k * 1e-3, tuple(decode_wire(to_wire(quantise(t, 14), 14), 14) for t in th)))
     return out
 
 
@@ -57,9 +57,9 @@ def _run(step, meas, x0, throwaway: bool, desired=None) -> list:
 def test_a_throwaway_step_changes_no_later_output(name: str) -> None:
     cfg = parse_config(CONFIGS[name])
     x0 = cfg.scenario.start if cfg.scenario is not None else (0.0, 0.0, 0.110)
-    plain, warmed = build_step(cfg), build_step(cfg)
+    plain, extra = build_step(cfg), build_step(cfg)
     meas = _measurements(plain, x0)
-    _same(_run(plain, meas, x0, throwaway=False), _run(warmed, meas, x0, throwaway=True))
+    _same(_run(plain, meas, x0, throwaway=False), _run(extra, meas, x0, throwaway=True))
 
 
 def _same(a: list, b: list) -> None:
@@ -79,7 +79,7 @@ def test_a_throwaway_step_leaves_a_stateful_brake_map_alone() -> None:
                            controller=ForceApproximation(params, dt=scn.dt),
                            brake_map=host_brake_map(scn, params, True, scn.dt))
 
-    plain, warmed = make(), make()
+    plain, extra = make(), make()
     meas = _measurements(plain, scn.start)
     F_d = scn.desired
-    _same(_run(plain, meas, scn.start, False, F_d), _run(warmed, meas, scn.start, True, F_d))
+    _same(_run(plain, meas, scn.start, False, F_d), _run(extra, meas, scn.start, True, F_d))
