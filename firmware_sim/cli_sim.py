@@ -17,13 +17,13 @@ arguments or a bus that cannot be opened.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import signal
 import sys
 import threading
 import time
 
+from driver.rt import set_timer_slack
 from estimator.scenario import ScenarioError, load_scenario_file
 
 from .clock import RealTimeClock
@@ -99,14 +99,6 @@ def _status(emu: Emulator, wall: float) -> str:
     return text
 
 
-def _low_latency() -> None:
-    """1 ns timer slack (ecosystem-notes §6: sleeps overshoot by ~50 µs otherwise); silent if refused."""
-    try:
-        ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        pass
-
-
 def run(args: argparse.Namespace) -> int:
     from driver.transport import BusOpenError, node_ids, open_bus
 
@@ -150,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    _low_latency()
+    set_timer_slack(1)  # ecosystem-notes §6: sleeps overshoot by ~50 µs otherwise; silent if refused
     gc.collect()
     gc.freeze()  # ecosystem-notes §6: the setup heap is never scanned again
     # and no automatic collection: one triggered by an allocation in the send (can.Message, the
