@@ -37,7 +37,8 @@ class ConfigError(ValueError):
     """A daemon configuration key or value is invalid; the message names the key."""
 
 
-OBSERVERS = ("ndo", "ndo_best", "momentum", "jkf", "jkf_rate")  # jkf*: estimator/jump_kf.py
+OBSERVERS = ("ndo", "ndo_best", "momentum", "jkf", "jkf_rate", "jkf_brake")  # jkf*: estimator/jump_kf.py
+JKF_KINDS = ("jkf", "jkf_rate", "jkf_brake")  # fixed rules: no gain
 FILTERS = ("kalman", "difference")
 SCENES = ("none", "profile", "wall", "sphere", "viscous")
 _SCENE_KEYS = {
@@ -112,7 +113,7 @@ class DaemonConfig:
         return base if gravity else base.without_gravity()
 
     def gain(self) -> float:
-        if self.observer in ("jkf", "jkf_rate"):  # fixed rules, no gain (the rule's input scale)
+        if self.observer in JKF_KINDS:  # fixed rules, no gain (the rule's input scale)
             return STEADY_SCALE if self.observer == "jkf" else TRACKING_SCALE
         if self.observer_gain is not None:
             return self.observer_gain
@@ -289,7 +290,7 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     if "kind" in o:
         kw["observer"] = _choice(o["kind"], "observer.kind", OBSERVERS)
     if "gain" in o:
-        if kw.get("observer") in ("jkf", "jkf_rate"):
+        if kw.get("observer") in JKF_KINDS:
             raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (its noise rule "
                               "is fixed, estimator/jump_kf.py); remove the key")
         kw["observer_gain"] = _number(o["gain"], "observer.gain", positive=True)
@@ -346,12 +347,14 @@ def make_scene(cfg: DaemonConfig):
 
 
 def make_observer(cfg: DaemonConfig, params: DeviceParams):
-    """The configured observer; ``jkf``/``jkf_rate`` are joint-state estimators built for the
-    device's encoder resolution (they estimate θ̇ themselves: no velocity filter then)."""
+    """The configured observer; ``jkf``/``jkf_rate``/``jkf_brake`` are joint-state estimators built for
+    the device's encoder resolution (they estimate θ̇ themselves: no velocity filter then)."""
     if cfg.observer == "jkf":
         return JumpKF.steady(params.c_d, cfg.encoder_bits, cfg.dt)
     if cfg.observer == "jkf_rate":
         return JumpKF.tracking(params.c_d, cfg.encoder_bits, cfg.dt)
+    if cfg.observer == "jkf_brake":
+        return JumpKF.brake_aware(params.c_d, cfg.encoder_bits, cfg.dt)
     kind = "ndo" if cfg.observer == "ndo_best" else cfg.observer
     return _make_observer(kind, cfg.gain(), params.c_d)
 

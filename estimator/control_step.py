@@ -46,6 +46,7 @@ class StepState(NamedTuple):
     xdot: mat3.Vec3  # last task velocity [m/s] (FK warm start x + ẋ dt)
     obs: tuple  # observer state
     tau_applied: mat3.Vec3  # brake torque the host commanded for the interval now ending [N·m]
+    # (signed as the host expects it to act; magnitudes for an observer with brakes_in_model)
     vel: tuple | None  # velocity-filter state
     t: float
     brake: object = None  # brake-map state (hysteresis inverse)
@@ -98,8 +99,12 @@ class ControlStep:
         self.params = params
         self.kin = Kinematics(params)
         self.dyn = Dynamics(params, self.kin)
+        #: the observer signs the brake torques itself (estimator.jump_kf ``jkf_brake``): it is
+        #: given their magnitudes and needs no StillJointGuard
+        self.brakes_in_model = bool(getattr(observer, "brakes_in_model", False))
         # with a controller the brakes can hold joints still: guard the unobservable joints
-        self.observer = StillJointGuard(observer, STILL_EPS) if controller is not None else observer
+        guard = controller is not None and not self.brakes_in_model
+        self.observer = StillJointGuard(observer, STILL_EPS) if guard else observer
         self.dt = float(dt)
         self.velocity = velocity
         self.controller = controller
@@ -167,7 +172,10 @@ class ControlStep:
         if self.brake_map is not None:
             mag = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
             brake, current = self.brake_map.step(state.brake, mag)
-            tau_applied = self._expected_torque(self.brake_map.torque(brake), qd, tau_cmd)
+            mag = self.brake_map.torque(brake)
+            tau_applied = mag if self.brakes_in_model else self._expected_torque(mag, qd, tau_cmd)
+        elif self.brakes_in_model:
+            tau_applied = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
         sing = self.kin.singularity_flat(J, terms.Jinv)
         tel = Telemetry(meas.t, meas.theta, qd, x, tau_hat, F_hat, F_d, tau_cmd, sing, F_disp, F_alt)
         new = StepState(x, xdot, obs, tau_applied, vel, meas.t, brake)

@@ -18,8 +18,8 @@ everything learnt since j, z += (Φ − J) ν̂, its covariance widened by (Φ �
 the candidates restarted. So the filter averages as long as the data allow and re-estimates
 from the samples after a change as soon as they show one.
 
-Two models of the user's input, each with one noise rule for every scenario and resolution (R
-scales with the encoder, nothing else does):
+Two models of the user's input and a brake-aware variant, each with one noise rule for every
+scenario and resolution (R scales with the encoder, nothing else does):
 
 * ``jkf`` (:meth:`JumpKF.steady`, ``order=1, space="task"``): the state is the hand FORCE F
   (τ_in = J⁻ᵀ F), a random walk with density (2π f_u F_u)², f_u = 5 Hz, F_u = 0.3 mN: the filter
@@ -30,6 +30,14 @@ scales with the encoder, nothing else does):
   torque d and its rate ḋ, ḋ a random walk with density w³ (w τ_u)², w = 2π f_u, f_u = 5 Hz,
   τ_u = 1 mN·m — the torque's rate may change by w² τ_u within 1/w: for smoothly varying forces
   (the paper's 3.5 Hz inputs);
+* ``jkf_brake`` (:meth:`JumpKF.brake_aware`): ``jkf_rate`` with the brakes in the model. The
+  others are told the signed torque the host expects (−u·sign θ̇ from the rate estimate), which is
+  wrong whenever the joint reverses or creeps inside the rate's uncertainty. This one is told the
+  magnitudes u and, with the Gaussian belief θ̇_i ~ N(m, σ²) of its own state, predicts with the
+  expected torque E[−u sign θ̇] = −u erf(m / (√2 σ)) and puts its variance u² (1 − erf²) into the
+  process noise of θ̈ over the step: where the sign is in doubt the filter trusts the model less
+  and does not push the brake's error into the user torque. No guard for still joints (a held
+  joint's torque is in doubt the same way). For controllers that hold and release joints (S4, S6);
 * both: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
   (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch), alpha = 1e-4 (one false alarm per
   10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ), window 12 samples (the
@@ -61,13 +69,24 @@ class JumpKFState(NamedTuple):
 
 
 @njit
-def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, thresh):
+def brake_torque_belief(u: float, m: float, p: float) -> tuple:
+    """Mean and variance of a sliding brake's torque −|u|·sign(θ̇) when θ̇ ~ N(m, p)."""
+    e = math.erf(m / math.sqrt(2.0 * max(p, 1e-30)))
+    return -abs(u) * e, u * u * (1.0 - e * e)
+
+
+@njit
+def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
     tau_u = B @ z[6:9]  # the user's joint torque from the force state
     f = np.empty(3)
+    var_b = np.zeros(3)
     for i in range(3):
-        f[i] = tau_a[i] + tau_u[i] - Cqd[i] - G[i]
+        tb = tau_a[i]
+        if brakes:  # tau_a holds magnitudes u: the torque −u·sign(θ̇) under this filter's belief
+            tb, var_b[i] = brake_torque_belief(tau_a[i], z[3 + i], P[3 + i, 3 + i])
+        f[i] = tb + tau_u[i] - Cqd[i] - G[i]
     a = Mi @ f
     MB = Mi @ B
     zp = z.copy()
@@ -85,7 +104,15 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
             F[3 + i, 3 + j] -= dt * Mi[i, j] * cd
         if n == 12:
             F[6 + i, 9 + i] = dt
-    Pp = F @ P @ F.T + Q
+    Qk = Q
+    if brakes:  # the brake torque's variance acts on θ̈ like process noise over the step
+        Gm = np.zeros((n, 3))  # torque -> (θ, θ̇) over the step
+        for i in range(3):
+            for j in range(3):
+                Gm[i, j] = 0.5 * dt * dt * Mi[i, j]
+                Gm[3 + i, j] = dt * Mi[i, j]
+        Qk = Q + (Gm * var_b) @ Gm.T
+    Pp = F @ P @ F.T + Qk
     S = Pp[0:3, 0:3] + R
     Si = np.linalg.inv(S)
     K = np.ascontiguousarray(Pp[:, 0:3]) @ Si
@@ -185,7 +212,7 @@ class JumpKF:
 
     def __init__(self, c_d: float, dt: float = 1e-3, bits: int = 14, f_u: float = 5.0,
                  tau_u: float = 3e-5, a_m: float = 10.0, alpha: float = 1e-4, window: int = 12,
-                 order: int = 1, space: str = "task") -> None:
+                 order: int = 1, space: str = "task", brakes_in_model: bool = False) -> None:
         if space not in ("task", "joint"):
             raise ValueError(f"JumpKF: space must be 'task' or 'joint', got {space!r}")
         self.space = space
@@ -215,6 +242,10 @@ class JumpKF:
         self.threshold = float(chi2.isf(alpha, 3))
         self.order = int(order)
         self.name = "jkf" if order == 1 else "jkf_rate"
+        #: ``tau_a`` is the brakes' torque MAGNITUDES; the filter signs them itself (module docstring)
+        self.brakes_in_model = bool(brakes_in_model)
+        if self.brakes_in_model:
+            self.name = "jkf_brake"
         self.gain = tau_u  # the rule's torque scale, reported as the estimator's tuning knob
 
     @classmethod
@@ -226,6 +257,11 @@ class JumpKF:
     def tracking(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
         """``jkf_rate``: torque and its rate, for smoothly varying forces (module docstring)."""
         return cls(c_d, dt, bits, tau_u=TRACKING_SCALE, order=2, space="joint")
+
+    @classmethod
+    def brake_aware(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
+        """``jkf_brake``: ``jkf_rate`` with the brakes' sign uncertainty in the model (module docstring)."""
+        return cls(c_d, dt, bits, tau_u=TRACKING_SCALE, order=2, space="joint", brakes_in_model=True)
 
     def init(self, terms: JointTerms) -> JumpKFState:
         n = self.n
@@ -245,7 +281,8 @@ class JumpKF:
         z, P, Phi, J, b, C, age, jumped = _kernel(
             state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
             np.asarray(terms.theta, dtype=float), Mi, B, np.asarray(terms.Cqd), np.asarray(terms.G),
-            np.asarray(tau_a, dtype=float), self.c_d, dt, self.Q, self.R, self.threshold)
+            np.asarray(tau_a, dtype=float), self.c_d, dt, self.Q, self.R, self.threshold,
+            self.brakes_in_model)
         new = JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped))
         tau = B @ z[6:9]
         return new, (float(tau[0]), float(tau[1]), float(tau[2]))

@@ -141,3 +141,58 @@ def test_daemon_config_builds_the_estimator_without_a_velocity_filter():
     assert isinstance(step.observer, JumpKF) and step.velocity is None and step.observer.order == 2
     with pytest.raises(ConfigError, match="observer.gain"):
         parse_config({"observer": {"kind": "jkf", "gain": 1.0}})
+
+
+def test_brake_torque_belief_is_the_mean_and_variance_of_the_signed_torque():
+    """Against sampling: θ̇ ~ N(m, p), torque −u·sign(θ̇)."""
+    from estimator.jump_kf import brake_torque_belief
+
+    rng = np.random.default_rng(7)
+    for u, m, p in ((0.1, 0.0, 1e-4), (0.05, 0.004, 1e-5), (0.2, -0.01, 4e-5), (0.1, 0.5, 1e-4)):
+        v = rng.normal(m, math.sqrt(p), size=400_000)
+        t = -u * np.sign(v)
+        mean, var = brake_torque_belief(u, m, p)
+        assert mean == pytest.approx(t.mean(), abs=4 * u / math.sqrt(len(v)) + 1e-12)
+        assert var == pytest.approx(t.var(), abs=4 * u * u / math.sqrt(len(v)) + 1e-12)
+    assert brake_torque_belief(0.1, 0.3, 1e-8) == (-0.1, 0.0)  # sure of the sign: −u·sign(m)
+
+
+def test_brake_aware_filter_equals_jkf_rate_where_the_sign_is_sure():
+    """Joints moving far outside the rate's uncertainty: jkf_brake given the magnitudes is jkf_rate
+    given the signed torque −u·sign(θ̇), step for step."""
+    brake, rate = JumpKF.brake_aware(P0.c_d, 14), JumpKF.tracking(P0.c_d, 14)
+    terms = _terms()
+    st = rate.init(terms)
+    z = st.z.copy()
+    z[3:6] = (3.0, -2.0, 1.5)  # rad/s: the belief about the sign stays sure
+    P = st.P.copy()
+    P[3:6, 3:6] = np.eye(3) * 1e-6
+    sb = sr = st._replace(z=z, P=P)
+    u = (0.05, 0.08, 0.02)
+    for k in range(50):
+        th = np.array(terms.theta) + 1e-3 * z[3:6] * (k + 1)
+        t = terms._replace(theta=tuple(_quantise(th, 14)))
+        sb, db = brake.step(sb, t, u, 1e-3)
+        sr, dr = rate.step(sr, t, tuple(-ui * np.sign(sr.z[3 + i]) for i, ui in enumerate(u)), 1e-3)
+        assert np.allclose(sb.z, sr.z, rtol=1e-9, atol=1e-12) and np.allclose(db, dr, atol=1e-12)
+
+
+def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
+    """S4 (14 bits): the controller holds, releases and reverses joints; measured 6.27° / 8.01 %
+    against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %)."""
+    sens = Sensing("encoder_kalman", encoder_bits=14)
+    m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
+         for r in [run_scenario(S[4], est, sensing=sens)]}
+    assert m["jkf_brake"]["mean_direction_error_deg"] < 0.85 * m["jkf_rate"]["mean_direction_error_deg"]
+    assert m["jkf_brake"]["mean_magnitude_error_pct"] < 0.85 * m["jkf_rate"]["mean_magnitude_error_pct"]
+    assert m["jkf_brake"]["mean_magnitude_error_pct"] < S[4].paper.mean_magnitude_error_pct
+
+
+def test_daemon_config_builds_the_brake_aware_filter_without_a_guard():
+    from driver.config import parse_config
+    from driver.daemon import build_step
+
+    step = build_step(parse_config({"observer": {"kind": "jkf_brake"}, "scene": {"type": "profile",
+                                                                                "scenario": 4}}))
+    assert isinstance(step.observer, JumpKF) and step.observer.name == "jkf_brake"
+    assert step.brakes_in_model and step.controller is not None and step.velocity is None

@@ -26,6 +26,7 @@ CONFIGS = {
                   "scene": {"type": "wall", "point": [0.0, 0.0, 0.112], "normal": [0.0, 0.0, 1.0]}},
     "jkf_rate, sphere": {"observer": {"kind": "jkf_rate"},
                          "scene": {"type": "sphere", "center": [0.0, 0.0, 0.110], "radius": 0.004}},
+    "jkf_brake, S4 profile": {"observer": {"kind": "jkf_brake"}, "scene": {"type": "profile", "scenario": 4}},
     "difference, viscous": {"velocity": {"filter": "difference"}, "scene": {"type": "viscous", "b": 2.0}},
 }
 

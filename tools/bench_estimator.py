@@ -62,6 +62,7 @@ def run(args) -> dict:
     cases = {
         "jkf": ControlStep(params, JumpKF.steady(params.c_d, sensing.encoder_bits, dt), dt=dt),
         "jkf_rate": ControlStep(params, JumpKF.tracking(params.c_d, sensing.encoder_bits, dt), dt=dt),
+        "jkf_brake": ControlStep(params, JumpKF.brake_aware(params.c_d, sensing.encoder_bits, dt), dt=dt),
         "kalman_velocity+momentum": ControlStep(params, make_observer("momentum", 5000.0, params.c_d),
                                                 dt=dt, velocity=sensing.velocity_filter(dt)),
     }

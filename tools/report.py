@@ -5,7 +5,7 @@ gives the host only the encoder counts (``--encoder-bits``, staggered mounting o
 path's quantiser and decode) and the Kalman velocity filter's θ̇; ``--sensing all`` runs ideal and
 encoder sensing and prints them side by side. For every sensing × scenario × estimator
 (``ndo`` paper-like gain, ``ndo_best``, ``momentum``; and the model-based joint-state
-estimators ``jkf`` and ``jkf_rate`` of estimator/jump_kf.py, which use the encoder angles only)
+estimators ``jkf``, ``jkf_rate`` and ``jkf_brake`` of estimator/jump_kf.py, which use the encoder angles only)
 one row: mean / max direction error [deg] and mean magnitude error [%] over all samples, plus
 the same with the samples right after a force edge excluded (see ``estimator.metrics`` for the
 rules). The true force is the total force of the hand on the handle (profile + hand

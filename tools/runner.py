@@ -38,7 +38,7 @@ from firmware_sim.plant import Plant
 #: the paper's observers (fed θ̇: true, or from the Kalman velocity filter) and the model-based
 #: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
 OBSERVERS = ("ndo", "ndo_best", "momentum")
-ESTIMATORS = (*OBSERVERS, "jkf", "jkf_rate")
+ESTIMATORS = (*OBSERVERS, "jkf", "jkf_rate", "jkf_brake")
 ZERO3 = (0.0, 0.0, 0.0)
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
         "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat", "u_brake")
@@ -78,7 +78,7 @@ class RunResult:
 
 def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int = 24):
     """The estimator's observer; ``bits``: the encoder resolution a joint-state estimator
-    (``jkf``, ``jkf_rate``: estimator.jump_kf) is built for (24: ideal angles)."""
+    (``jkf``, ``jkf_rate``, ``jkf_brake``: estimator.jump_kf) is built for (24: ideal angles)."""
     g = scn.observer
     if estimator == "ndo":
         return make_observer("ndo", g.ndo_gain, params.c_d)
@@ -90,6 +90,8 @@ def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int 
         return JumpKF.steady(params.c_d, bits, scn.dt)
     if estimator == "jkf_rate":
         return JumpKF.tracking(params.c_d, bits, scn.dt)
+    if estimator == "jkf_brake":
+        return JumpKF.brake_aware(params.c_d, bits, scn.dt)
     raise ValueError(f"unknown estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
 
 

@@ -28,7 +28,7 @@ def main() -> int:
     params = scenario_params(S[2])
     run_scenario(short[2], "akf", observer=AugmentedKF(params.c_d, bits=14),
                  sensing=Sensing("encoder_kalman", 14))
-    for est in ("jkf", "jkf_rate"):
+    for est in ("jkf", "jkf_rate", "jkf_brake"):
         run_scenario(short[4], est, sensing=Sensing("encoder_kalman", 14))
     print(f"numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
     return 0
