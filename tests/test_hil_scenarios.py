@@ -64,3 +64,18 @@ def test_table3_through_the_bus_equals_the_offline_report(sid: int, hil_daemon) 
     # TRUTH frames carry 1 mN; the in-process emulator's own record is exact
     np.testing.assert_allclose(bus.F_true, off.F_true, rtol=0, atol=1e-9 if bus.truth is not None else 6e-4)
     assert_table3_close(ours, metrics(off.t, off.F_true, off.F_hat, scn), 0.01, "bus vs offline report")
+
+
+@pytest.mark.parametrize("estimator", ["jkf_rate", "jkf_brake"])
+def test_joint_state_estimators_through_the_bus_equal_the_offline_runner(estimator: str, hil_daemon) -> None:
+    """S4 (the controller holds, releases and reverses joints) with the model-based estimators: the
+    daemon builds them without a velocity filter and gives the offline runner's estimate sample by
+    sample."""
+    scn = paper_scenarios()[4]
+    n = 1500
+    bus = hil_daemon(4, observer=estimator, sensing=SENSING, n_cycles=n)
+    assert bus.summary["cycles"] == n and bus.summary["step_errors"] == 0
+    assert bus.daemon is not None and bus.daemon.step.velocity is None
+    off = run_scenario(scn, estimator, sensing=SENSING)
+    np.testing.assert_allclose(bus.F_hat, off.F_hat[:n], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(bus.telemetry["theta_dot"], off.theta_dot_hat[:n], rtol=0, atol=1e-6)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from driver.config import JKF_KINDS
 from driver.daemon import Daemon
 from estimator.metrics import table3
 from estimator.scenario import Scenario
@@ -24,7 +25,7 @@ from estimator.sensing import Sensing
 
 from .device import HilDevice, HilOptions
 
-OBSERVERS = ("momentum", "ndo", "ndo_best")
+OBSERVERS = ("momentum", "ndo", "ndo_best", *JKF_KINDS)  # jkf*: joint-state estimators, no θ̇ filter
 
 
 @dataclass
