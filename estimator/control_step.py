@@ -100,11 +100,10 @@ class ControlStep:
         self.kin = Kinematics(params)
         self.dyn = Dynamics(params, self.kin)
         #: the observer signs the brake torques itself (estimator.jump_kf ``jkf_brake``): it is
-        #: given their magnitudes and needs no StillJointGuard
+        #: given their magnitudes (and tells the guard which joints it takes as held)
         self.brakes_in_model = bool(getattr(observer, "brakes_in_model", False))
         # with a controller the brakes can hold joints still: guard the unobservable joints
-        guard = controller is not None and not self.brakes_in_model
-        self.observer = StillJointGuard(observer, STILL_EPS) if guard else observer
+        self.observer = StillJointGuard(observer, STILL_EPS) if controller is not None else observer
         self.dt = float(dt)
         self.velocity = velocity
         self.controller = controller

@@ -36,8 +36,11 @@ scenario and resolution (R scales with the encoder, nothing else does):
   magnitudes u and, with the Gaussian belief θ̇_i ~ N(m, σ²) of its own state, predicts with the
   expected torque E[−u sign θ̇] = −u erf(m / (√2 σ)) and puts its variance u² (1 − erf²) into the
   process noise of θ̈ over the step: where the sign is in doubt the filter trusts the model less
-  and does not push the brake's error into the user torque. No guard for still joints (a held
-  joint's torque is in doubt the same way). For controllers that hold and release joints (S4, S6);
+  and does not push the brake's error into the user torque. A doubt that lasts is a held joint,
+  whose torque is not white noise but a persistent unknown: where the variance exceeds half of u²
+  (``held``), ``StillJointGuard`` takes the joint as it takes still ones (no brake torque fed, the
+  output extrapolated and clipped to what the hold allows). For controllers that hold and release
+  joints (S4, S6);
 * both: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
   (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch), alpha = 1e-4 (one false alarm per
   10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ), window 12 samples (the
@@ -202,6 +205,9 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
     return zn, Pn, Phi2, J2, b2, C2, age2, jumped
 
 
+#: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
+#: (sign belief |E| < 1/√2: more doubtful than sure)
+HOLD_VARIANCE = 0.5
 #: the rules' input scales: F_u [N] of jkf (task-space force), τ_u [N·m] of jkf_rate (joint torque)
 STEADY_SCALE = 3e-4
 TRACKING_SCALE = 1e-3
@@ -286,6 +292,18 @@ class JumpKF:
         new = JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped))
         tau = B @ z[6:9]
         return new, (float(tau[0]), float(tau[1]), float(tau[2]))
+
+    def held(self, state: JumpKFState, tau_a: mat3.Vec3) -> tuple[bool, bool, bool] | None:
+        """Joints to treat as held still by their brake (``jkf_brake`` only, else None): where this
+        filter's sign belief is more doubtful than sure, the brake torque's variance above
+        ``HOLD_VARIANCE`` · u² (StillJointGuard then handles them, as it does still joints)."""
+        if not self.brakes_in_model:
+            return None
+        out = []
+        for i in range(3):
+            _, var = brake_torque_belief(tau_a[i], state.z[3 + i], state.P[3 + i, 3 + i])
+            out.append(tau_a[i] != 0.0 and var > HOLD_VARIANCE * tau_a[i] * tau_a[i])
+        return (out[0], out[1], out[2])
 
     @staticmethod
     def rate(state: JumpKFState) -> mat3.Vec3:

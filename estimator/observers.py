@@ -156,6 +156,10 @@ class StillJointGuard:
     curvature of a smooth force biases it little), clipped to the feasible
     interval [s_i − u_i, s_i + u_i]. The other joints are untouched (exactly, for the decoupled
     momentum observer). With the brakes released (u = 0) the guard changes nothing.
+
+    Still means |θ̇_i| ≤ ``eps`` with the brake on — or, for an inner estimator with
+    ``held(state, tau_a)`` that is given the brake magnitudes and signs them itself (``jkf_brake``),
+    the joints it says are held.
     """
 
     HISTORY = 6
@@ -168,6 +172,8 @@ class StillJointGuard:
         self.gain = inner.gain
         self.eps = float(eps)
         self.window = int(window)
+        #: an inner estimator that models the brakes' sign itself says which joints are held
+        self._held = getattr(inner, "held", None)
 
     def init(self, terms: JointTerms) -> GuardState:
         z = (0.0,) * self.HISTORY
@@ -180,7 +186,9 @@ class StillJointGuard:
     def step(self, state: GuardState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[GuardState, mat3.Vec3]:
         qd = terms.theta_dot
-        still = [abs(qd[i]) <= self.eps and tau_a[i] != 0.0 for i in range(3)]
+        own = self._held(state.inner, tau_a) if self._held is not None else None
+        still = (list(own) if own is not None else
+                 [abs(qd[i]) <= self.eps and tau_a[i] != 0.0 for i in range(3)])
         fed = tuple(0.0 if still[i] else tau_a[i] for i in range(3))
         inner, s = self.inner.step(state.inner, terms, fed, dt)
         out, hist, count = [], [], []

@@ -178,21 +178,45 @@ def test_brake_aware_filter_equals_jkf_rate_where_the_sign_is_sure():
 
 
 def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
-    """S4 (14 bits): the controller holds, releases and reverses joints; measured 6.27° / 8.01 %
-    against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %)."""
+    """S4 and S6 (hysteresis compensated), 14 bits: the controller holds, releases and reverses
+    joints. Measured S4 6.68° / 8.56 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
+    S6 7.85° / 9.39 % against 8.41° / 10.13 %."""
     sens = Sensing("encoder_kalman", encoder_bits=14)
-    m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
-         for r in [run_scenario(S[4], est, sensing=sens)]}
-    assert m["jkf_brake"]["mean_direction_error_deg"] < 0.85 * m["jkf_rate"]["mean_direction_error_deg"]
-    assert m["jkf_brake"]["mean_magnitude_error_pct"] < 0.85 * m["jkf_rate"]["mean_magnitude_error_pct"]
-    assert m["jkf_brake"]["mean_magnitude_error_pct"] < S[4].paper.mean_magnitude_error_pct
+    for sid, gain in ((4, 0.85), (6, 0.97)):
+        m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
+             for r in [run_scenario(S[sid], est, sensing=sens, compensated=sid == 6)]}
+        for key in ("mean_direction_error_deg", "mean_magnitude_error_pct"):
+            assert m["jkf_brake"][key] < gain * m["jkf_rate"][key], (sid, key, m)
+    assert m["jkf_brake"]["mean_magnitude_error_pct"] < S[6].paper.mean_magnitude_error_pct
 
 
-def test_daemon_config_builds_the_brake_aware_filter_without_a_guard():
+def test_held_joints_are_those_whose_brake_sign_is_in_doubt():
+    from estimator.jump_kf import HOLD_VARIANCE, brake_torque_belief
+
+    brake = JumpKF.brake_aware(P0.c_d, 14)
+    st = brake.init(_terms())
+    P = st.P.copy()
+    P[3:6, 3:6] = np.eye(3) * 1e-4  # σ = 0.01 rad/s
+    z = st.z.copy()
+    z[3:6] = (0.0, 0.03, 0.004)  # unknown sign, sure (3σ), a little doubtful
+    st = st._replace(z=z, P=P)
+    u = (0.05, 0.05, 0.05)
+    held = brake.held(st, u)
+    for i in range(3):  # the rule, from the belief's variance computed on its own
+        var = brake_torque_belief(u[i], z[3 + i], P[3 + i, 3 + i])[1]
+        assert held[i] == (var > HOLD_VARIANCE * u[i] ** 2)
+    assert held == (True, False, True)
+    assert brake.held(st, (0.0, 0.05, 0.0)) == (False, False, False)  # brake off: nothing held
+    assert JumpKF.tracking(P0.c_d, 14).held(st, u) is None  # jkf_rate: the guard's own rate test
+
+
+def test_daemon_config_builds_the_brake_aware_filter_behind_the_guard():
     from driver.config import parse_config
     from driver.daemon import build_step
+    from estimator.observers import StillJointGuard
 
     step = build_step(parse_config({"observer": {"kind": "jkf_brake"}, "scene": {"type": "profile",
                                                                                 "scenario": 4}}))
-    assert isinstance(step.observer, JumpKF) and step.observer.name == "jkf_brake"
+    assert isinstance(step.observer, StillJointGuard) and step.observer.name == "jkf_brake"
+    assert isinstance(step.observer.inner, JumpKF) and step.observer._held is not None
     assert step.brakes_in_model and step.controller is not None and step.velocity is None
