@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.force_approx import NORMAL_WEIGHT
-from estimator.jump_kf import STEADY_SCALE, TRACKING_SCALE, JumpKF
+from estimator.jump_kf import RULES, STEADY_SCALE, TRACKING_SCALE
 from estimator.observers import make_observer as _make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
@@ -37,8 +37,8 @@ class ConfigError(ValueError):
     """A daemon configuration key or value is invalid; the message names the key."""
 
 
-OBSERVERS = ("ndo", "ndo_best", "momentum", "jkf", "jkf_rate", "jkf_brake")  # jkf*: estimator/jump_kf.py
-JKF_KINDS = ("jkf", "jkf_rate", "jkf_brake")  # fixed rules: no gain
+JKF_KINDS = tuple(RULES)  # estimator/jump_kf.py: fixed rules, no gain
+OBSERVERS = ("ndo", "ndo_best", "momentum", *JKF_KINDS)
 FILTERS = ("kalman", "difference")
 SCENES = ("none", "profile", "wall", "sphere", "viscous")
 _SCENE_KEYS = {
@@ -349,12 +349,8 @@ def make_scene(cfg: DaemonConfig):
 def make_observer(cfg: DaemonConfig, params: DeviceParams):
     """The configured observer; ``jkf``/``jkf_rate``/``jkf_brake`` are joint-state estimators built for
     the device's encoder resolution (they estimate θ̇ themselves: no velocity filter then)."""
-    if cfg.observer == "jkf":
-        return JumpKF.steady(params.c_d, cfg.encoder_bits, cfg.dt)
-    if cfg.observer == "jkf_rate":
-        return JumpKF.tracking(params.c_d, cfg.encoder_bits, cfg.dt)
-    if cfg.observer == "jkf_brake":
-        return JumpKF.brake_aware(params.c_d, cfg.encoder_bits, cfg.dt)
+    if cfg.observer in RULES:
+        return RULES[cfg.observer](params.c_d, cfg.encoder_bits, cfg.dt)
     kind = "ndo" if cfg.observer == "ndo_best" else cfg.observer
     return _make_observer(kind, cfg.gain(), params.c_d)
 

@@ -309,3 +309,8 @@ class JumpKF:
     def rate(state: JumpKFState) -> mat3.Vec3:
         z = state.z
         return (float(z[3]), float(z[4]), float(z[5]))
+
+
+#: the fixed rules by name: (c_d, bits, dt) -> JumpKF, for the daemon config, the offline runner,
+#: the benchmarks and the warm-up
+RULES = {"jkf": JumpKF.steady, "jkf_rate": JumpKF.tracking, "jkf_brake": JumpKF.brake_aware}

@@ -1,8 +1,11 @@
 """``haptics bench estimator``: cost per 1 kHz cycle of the model-based estimators (estimator/jump_kf.py).
 
-On quantised S1 angles (``--bits``, default 14): the estimator's own step (``jkf``, ``jkf_rate``:
-predict, update and the GLR bank) and a whole ControlStep cycle with it — kinematics, model terms,
-estimator — beside the same cycle with the Kalman velocity filter and the momentum observer. The
+On quantised S1 angles (``--bits``, default 14): the estimator's own step (``jkf``, ``jkf_rate``,
+``jkf_brake``: predict, update and the GLR bank) and a whole ControlStep cycle with it — kinematics,
+model terms, estimator — beside the same cycle with the Kalman velocity filter and the momentum
+observer. ``jkf_brake`` runs as the daemon runs it, behind the still-joint guard with the
+force-approximation controller and the linear brake map (its held-joint test is part of its step;
+the whole cycle then includes the controller). The
 estimator's budget is p99 ≤ 100 µs per cycle (it runs inside the daemon's 1 kHz loop).
 """
 
@@ -12,7 +15,9 @@ import argparse
 import time
 
 from estimator.control_step import ControlStep, Measurement
-from estimator.jump_kf import JumpKF
+from estimator.force_approx import ForceApproximation
+from estimator.hysteresis import LinearBrakeMap
+from estimator.jump_kf import RULES
 from estimator.observers import make_observer
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
@@ -59,13 +64,12 @@ def run(args) -> dict:
     th = [read(tuple(res.theta[k % len(res.theta)])) for k in range(steps + 1)]
     out: dict = {"steps": steps, "encoder_bits": sensing.encoder_bits, "budget_p99_us": BUDGET_P99_US,
                  "cost_us": {}}
-    cases = {
-        "jkf": ControlStep(params, JumpKF.steady(params.c_d, sensing.encoder_bits, dt), dt=dt),
-        "jkf_rate": ControlStep(params, JumpKF.tracking(params.c_d, sensing.encoder_bits, dt), dt=dt),
-        "jkf_brake": ControlStep(params, JumpKF.brake_aware(params.c_d, sensing.encoder_bits, dt), dt=dt),
-        "kalman_velocity+momentum": ControlStep(params, make_observer("momentum", 5000.0, params.c_d),
-                                                dt=dt, velocity=sensing.velocity_filter(dt)),
-    }
+    braked = {"controller": ForceApproximation(params, dt=dt), "brake_map": LinearBrakeMap(params)}
+    cases = {name: ControlStep(params, rule(params.c_d, sensing.encoder_bits, dt), dt=dt,
+                               **(braked if name == "jkf_brake" else {}))
+             for name, rule in RULES.items()}
+    cases["kalman_velocity+momentum"] = ControlStep(params, make_observer("momentum", 5000.0, params.c_d),
+                                                    dt=dt, velocity=sensing.velocity_filter(dt))
     for name, step in cases.items():
         whole, own = _cycle(step, th, dt)
         out["cost_us"][name] = {"estimator": _percentiles(own), "control_step": _percentiles(whole)}

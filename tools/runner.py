@@ -24,7 +24,7 @@ from estimator import mat3
 from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation
 from estimator.hysteresis import LinearBrakeMap, calibrate
-from estimator.jump_kf import JumpKF
+from estimator.jump_kf import RULES
 from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario
@@ -38,7 +38,7 @@ from firmware_sim.plant import Plant
 #: the paper's observers (fed θ̇: true, or from the Kalman velocity filter) and the model-based
 #: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
 OBSERVERS = ("ndo", "ndo_best", "momentum")
-ESTIMATORS = (*OBSERVERS, "jkf", "jkf_rate", "jkf_brake")
+ESTIMATORS = (*OBSERVERS, *RULES)
 ZERO3 = (0.0, 0.0, 0.0)
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
         "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat", "u_brake")
@@ -86,12 +86,8 @@ def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int 
         return make_observer("ndo", g.ndo_best_gain, params.c_d)
     if estimator == "momentum":
         return make_observer("momentum", g.momentum_gain, params.c_d)
-    if estimator == "jkf":
-        return JumpKF.steady(params.c_d, bits, scn.dt)
-    if estimator == "jkf_rate":
-        return JumpKF.tracking(params.c_d, bits, scn.dt)
-    if estimator == "jkf_brake":
-        return JumpKF.brake_aware(params.c_d, bits, scn.dt)
+    if estimator in RULES:
+        return RULES[estimator](params.c_d, bits, scn.dt)
     raise ValueError(f"unknown estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
 
 

@@ -14,6 +14,7 @@ import time
 def main() -> int:
     t0 = time.perf_counter()
     from estimator.augmented_kf import AugmentedKF
+    from estimator.jump_kf import RULES
     from estimator.scenario import paper_scenarios
     from estimator.sensing import Sensing
     from tools.runner import run_scenario, scenario_params
@@ -28,7 +29,7 @@ def main() -> int:
     params = scenario_params(S[2])
     run_scenario(short[2], "akf", observer=AugmentedKF(params.c_d, bits=14),
                  sensing=Sensing("encoder_kalman", 14))
-    for est in ("jkf", "jkf_rate", "jkf_brake"):
+    for est in RULES:
         run_scenario(short[4], est, sensing=Sensing("encoder_kalman", 14))
     print(f"numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
     return 0
