@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.force_approx import NORMAL_WEIGHT
-from estimator.jump_kf import RULES, STEADY_SCALE, TRACKING_SCALE
+from estimator.jump_kf import RULES, SCALES
 from estimator.observers import make_observer as _make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
@@ -114,7 +114,7 @@ class DaemonConfig:
 
     def gain(self) -> float:
         if self.observer in JKF_KINDS:  # fixed rules, no gain (the rule's input scale)
-            return STEADY_SCALE if self.observer == "jkf" else TRACKING_SCALE
+            return SCALES[self.observer]
         if self.observer_gain is not None:
             return self.observer_gain
         scn = self.scenario

@@ -40,11 +40,17 @@ scenario and resolution (R scales with the encoder, nothing else does):
   whose torque is not white noise but a persistent unknown: where the variance exceeds half of u²
   (``held``), ``StillJointGuard`` takes the joint as it takes still ones (no brake torque fed, the
   output extrapolated and clipped to what the hold allows). For controllers that hold and release
-  joints (S4, S6);
-* both: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
-  (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch), alpha = 1e-4 (one false alarm per
-  10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ), window 12 samples (the
-  detection delay seen at 12 bits is ≤ 4 samples).
+  joints (S4, S6). Its own rule: τ_u = 3 mN·m and a_m = 50 rad/s² — a filter whose brakes stick,
+  slip and reverse has to let its rate and its torque move faster than in free motion. Chosen once
+  on a 3×3 grid (τ_u 2–4 mN·m × a_m 30–50 rad/s²) by the mean of S4's and S6's errors relative to
+  the paper at 12, 14 and 16 bits. The whole grid is within 3 % of that mean, and all 54 of its
+  runs beat jkf_rate's rule on magnitude, 52 on direction too (12 bits S4: 8.31° / 13.98 % →
+  5.89° / 8.67 %). The faster rule is worse for steady forces (S1, S3, S5: jkf's) and for free
+  motion (S2: jkf_rate's);
+* all: R = LSB²/12 per joint (uniform quantisation, LSB = 2π / 2^bits), rate process noise
+  (a_m dt)² with a_m = 10 rad/s² (one-step model mismatch) unless said otherwise, alpha = 1e-4
+  (one false alarm per 10 s at 1 kHz; a false alarm moves the estimate by about its own 4σ),
+  window 12 samples (the detection delay seen at 12 bits is ≤ 4 samples).
 """
 
 from __future__ import annotations
@@ -208,16 +214,21 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
 #: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
 #: (sign belief |E| < 1/√2: more doubtful than sure)
 HOLD_VARIANCE = 0.5
-#: the rules' input scales: F_u [N] of jkf (task-space force), τ_u [N·m] of jkf_rate (joint torque)
+#: the rules' input scales: F_u [N] of jkf (task-space force), τ_u [N·m] of jkf_rate and jkf_brake
+#: (joint torque)
 STEADY_SCALE = 3e-4
 TRACKING_SCALE = 1e-3
+BRAKE_SCALE = 3e-3
+#: a_m [rad/s²]: the rate's white acceleration noise (one-step model mismatch); jkf_brake's own
+MODEL_ACCEL = 10.0
+BRAKE_ACCEL = 50.0
 
 
 class JumpKF:
     """Joint angle, rate and user torque from encoder angles, with change detection (module docstring)."""
 
     def __init__(self, c_d: float, dt: float = 1e-3, bits: int = 14, f_u: float = 5.0,
-                 tau_u: float = 3e-5, a_m: float = 10.0, alpha: float = 1e-4, window: int = 12,
+                 tau_u: float = 3e-5, a_m: float = MODEL_ACCEL, alpha: float = 1e-4, window: int = 12,
                  order: int = 1, space: str = "task", brakes_in_model: bool = False) -> None:
         if space not in ("task", "joint"):
             raise ValueError(f"JumpKF: space must be 'task' or 'joint', got {space!r}")
@@ -267,7 +278,8 @@ class JumpKF:
     @classmethod
     def brake_aware(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
         """``jkf_brake``: ``jkf_rate`` with the brakes' sign uncertainty in the model (module docstring)."""
-        return cls(c_d, dt, bits, tau_u=TRACKING_SCALE, order=2, space="joint", brakes_in_model=True)
+        return cls(c_d, dt, bits, tau_u=BRAKE_SCALE, a_m=BRAKE_ACCEL, order=2, space="joint",
+                   brakes_in_model=True)
 
     def init(self, terms: JointTerms) -> JumpKFState:
         n = self.n
@@ -314,3 +326,5 @@ class JumpKF:
 #: the fixed rules by name: (c_d, bits, dt) -> JumpKF, for the daemon config, the offline runner,
 #: the benchmarks and the warm-up
 RULES = {"jkf": JumpKF.steady, "jkf_rate": JumpKF.tracking, "jkf_brake": JumpKF.brake_aware}
+#: ... and each rule's input scale (the estimator's reported tuning knob)
+SCALES = {"jkf": STEADY_SCALE, "jkf_rate": TRACKING_SCALE, "jkf_brake": BRAKE_SCALE}

@@ -159,8 +159,11 @@ def test_brake_torque_belief_is_the_mean_and_variance_of_the_signed_torque():
 
 def test_brake_aware_filter_equals_jkf_rate_where_the_sign_is_sure():
     """Joints moving far outside the rate's uncertainty: jkf_brake given the magnitudes is jkf_rate
-    given the signed torque −u·sign(θ̇), step for step."""
-    brake, rate = JumpKF.brake_aware(P0.c_d, 14), JumpKF.tracking(P0.c_d, 14)
+    given the signed torque −u·sign(θ̇) (with jkf_brake's noise rule), step for step."""
+    from estimator.jump_kf import BRAKE_ACCEL, BRAKE_SCALE
+
+    brake = JumpKF.brake_aware(P0.c_d, 14)
+    rate = JumpKF(P0.c_d, bits=14, tau_u=BRAKE_SCALE, a_m=BRAKE_ACCEL, order=2, space="joint")
     terms = _terms()
     st = rate.init(terms)
     z = st.z.copy()
@@ -179,15 +182,18 @@ def test_brake_aware_filter_equals_jkf_rate_where_the_sign_is_sure():
 
 def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
     """S4 and S6 (hysteresis compensated), 14 bits: the controller holds, releases and reverses
-    joints. Measured S4 6.68° / 8.56 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
-    S6 7.85° / 9.39 % against 8.41° / 10.13 %."""
+    joints. Measured S4 4.63° / 5.53 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
+    S6 5.73° / 6.37 % against 8.41° / 10.13 % (paper 13.78° / 11.15 %): half the paper's
+    direction error on both, beating its magnitude error."""
     sens = Sensing("encoder_kalman", encoder_bits=14)
-    for sid, gain in ((4, 0.85), (6, 0.97)):
+    for sid, gain in ((4, 0.7), (6, 0.8)):
         m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
              for r in [run_scenario(S[sid], est, sensing=sens, compensated=sid == 6)]}
         for key in ("mean_direction_error_deg", "mean_magnitude_error_pct"):
             assert m["jkf_brake"][key] < gain * m["jkf_rate"][key], (sid, key, m)
-    assert m["jkf_brake"]["mean_magnitude_error_pct"] < S[6].paper.mean_magnitude_error_pct
+        paper = S[sid].paper
+        assert m["jkf_brake"]["mean_direction_error_deg"] < paper.mean_direction_error_deg / 2, (sid, m)
+        assert m["jkf_brake"]["mean_magnitude_error_pct"] < paper.mean_magnitude_error_pct, (sid, m)
 
 
 def test_held_joints_are_those_whose_brake_sign_is_in_doubt():
@@ -215,8 +221,9 @@ def test_daemon_config_builds_the_brake_aware_filter_behind_the_guard():
     from driver.daemon import build_step
     from estimator.observers import StillJointGuard
 
-    step = build_step(parse_config({"observer": {"kind": "jkf_brake"}, "scene": {"type": "profile",
-                                                                                "scenario": 4}}))
+    cfg = parse_config({"observer": {"kind": "jkf_brake"}, "scene": {"type": "profile", "scenario": 4}})
+    step = build_step(cfg)
     assert isinstance(step.observer, StillJointGuard) and step.observer.name == "jkf_brake"
+    assert cfg.gain() == step.observer.gain == JumpKF.brake_aware(P0.c_d, 14).gain  # its own rule's scale
     assert isinstance(step.observer.inner, JumpKF) and step.observer._held is not None
     assert step.brakes_in_model and step.controller is not None and step.velocity is None
