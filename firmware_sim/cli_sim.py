@@ -91,7 +91,8 @@ def _status(emu: Emulator, wall: float) -> str:
             f"ignored={b.ignored}  watchdog={_WD.get(b.watchdog, b.watchdog)} trips={b.trips}  "
             f"brake={_STATE.get(b.state, b.state)}")
     if emu.realtime:
-        text += f"  late>0.5ms={st.late_over_500us} max={st.max_late_s * 1e3:.1f}ms"
+        text += (f"  late>0.1ms={st.late_over_100us} late>0.5ms={st.late_over_500us} "
+                 f"max={st.max_late_s * 1e3:.1f}ms")
     else:
         text += f"  timeouts={st.timeouts}"
     if emu.error is not None:

@@ -68,3 +68,6 @@ def test_bench_loop_writes_the_issue_schema(tmp_path):
     assert 700 <= doc["cycles"] + doc["missed_frames"] <= 1600  # ~1.5 s at 1 kHz
     assert doc["machine_floor"]["cycles"] > 100 and doc["chain_floor"]["cycles"] > 100
     assert isinstance(doc["targets_met"], bool) and isinstance(doc["chain_floor_meets_jitter_target"], bool)
+    # the emulator's own release lateness, parsed from its last status line (counts, not timing)
+    late = doc["emulator_late_over_100us"]
+    assert isinstance(late, int) and 0 <= doc["emulator_late_over_500us"] <= late

@@ -191,7 +191,7 @@ def run(args: argparse.Namespace) -> dict:
         sim_out = stop_child(sim) if sim is not None else ""
         if hub is not None:
             stop_child(hub)
-    done = re.search(r"late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
+    done = re.search(r"late>0\.1ms=(\d+) late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
     out = {
         "compute_us": summary["compute_us"],
         "period_jitter_us": summary["period_jitter_us"],
@@ -206,8 +206,9 @@ def run(args: argparse.Namespace) -> dict:
         "rt": summary["rt"],
         "scenario": args.scenario,
         "log_can": bool(args.log_can),
-        "emulator_late_over_500us": int(done.group(1)) if done else None,
-        "emulator_max_late_ms": float(done.group(2)) if done else None,
+        "emulator_late_over_100us": int(done.group(1)) if done else None,
+        "emulator_late_over_500us": int(done.group(2)) if done else None,
+        "emulator_max_late_ms": float(done.group(3)) if done else None,
         "loadavg_before": load_before,
         "loadavg_after": os.getloadavg(),
         "targets": dict(TARGETS),
