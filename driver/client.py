@@ -273,13 +273,17 @@ class DeviceClient:
         for the past. The older samples count as ``superseded`` (and, by the counter, as missed).
         "May have": not the next sample (counter step ≠ 1), or it arrived more than half a period
         after the device's schedule says it could have (the lower envelope of the arrivals along
-        the sample grid: a host that is steadily slow drifts off it within a few cycles).
+        the sample grid: a host that is steadily slow drifts off it within a few cycles), or less
+        than half a period after the previous sample (the device cannot send that fast: the
+        samples are a backlog trickling in — e.g. from a hub that buffered them while the host
+        started — whose start the schedule took for on time).
         Otherwise no newer sample can be queued yet, and the frames behind this one (its TRUTH,
         the brake node's status) wait until after the cycle's command has left instead of
         delaying it. A drain that finds no newer sample re-anchors the schedule (the device's
         clock may run slower than the nominal period)."""
         recv, handle, pc = self.bus.recv, self.handle, time.perf_counter
         k0 = self.k
+        prev_ns = self.arrival_ns
         end = pc() + timeout
         left = timeout
         spin = self.spin
@@ -300,7 +304,9 @@ class DeviceClient:
             left = end - pc()
             if left <= 0.0:
                 return False
-        if latest and (self.step != 1 or self.arrival_ns - self._due_ns > self._period_ns // 2):
+        half = self._period_ns // 2
+        if latest and (self.step != 1 or self.arrival_ns - self._due_ns > half
+                       or self.arrival_ns - prev_ns < half):
             n, resync = 0, self.step == 0
             while (msg := recv(0.0)) is not None:
                 if handle(msg):

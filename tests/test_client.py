@@ -147,6 +147,31 @@ def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
     assert not client.wait_encoder(0.05)
 
 
+def test_a_backlog_that_trickles_in_is_drained(pair, monkeypatch) -> None:
+    # a hub that buffered samples while the host started releases them faster than the device's
+    # period; the schedule anchored at the first (late) one would take each for on time
+    dev, host = pair
+    clock = FakeClock(monkeypatch)
+    client = DeviceClient(host)
+    encoder(dev, (0, 0, 0), 10)
+    assert client.wait_encoder(1.0) and client.step == 0
+    c = 10
+    for _ in range(5):  # each 60 µs host cycle, two more old samples have arrived
+        clock.ns += 60_000
+        for _ in range(2):
+            c += 1
+            encoder(dev, (4 * c, 0, 0), c)
+        time.sleep(0.005)
+        assert client.wait_encoder(1.0)
+        assert client.counter == c  # acted on the newest, not on the one after the last
+    assert client.superseded == 5
+    clock.ns += 1_000_000  # then on the device's schedule again: nothing drained
+    encoder(dev, (0, 0, 0), c + 1)
+    send(dev, IDS.truth, encode_truth(Truth((1.0, 0.0, 0.0), c + 1)))
+    time.sleep(0.005)
+    assert client.wait_encoder(1.0) and client.step == 1 and client.truth_frames == 0
+
+
 class FakeClock:
     """perf_counter_ns for the client, advanced by the test: host cycles of exact length."""
 
