@@ -276,7 +276,9 @@ class DeviceClient:
         the sample grid: a host that is steadily slow drifts off it within a few cycles), or less
         than half a period after the previous sample (the device cannot send that fast: the
         samples are a backlog trickling in — e.g. from a hub that buffered them while the host
-        started — whose start the schedule took for on time).
+        started — whose start the schedule took for on time; in lockstep, where the device
+        answers each command at once, that drain runs every cycle, finds no newer sample and
+        only takes this sample's TRUTH and status before the command).
         Otherwise no newer sample can be queued yet, and the frames behind this one (its TRUTH,
         the brake node's status) wait until after the cycle's command has left instead of
         delaying it. A drain that finds no newer sample re-anchors the schedule (the device's

@@ -43,7 +43,8 @@ scenario and resolution (R scales with the encoder, nothing else does):
   joints (S4, S6). Its own rule: τ_u = 3 mN·m and a_m = 50 rad/s² — a filter whose brakes stick,
   slip and reverse has to let its rate and its torque move faster than in free motion. Chosen once
   on a 3×3 grid (τ_u 2–4 mN·m × a_m 30–50 rad/s²) by the mean of S4's and S6's errors relative to
-  the paper at 12, 14 and 16 bits. The whole grid is within 3 % of that mean, and all 54 of its
+  the paper at 12, 14 and 16 bits (a_m = 100 beyond it was worse at 14 bits: S4 4.85° / 6.57 %, S6
+  6.85° / 7.57 %). The whole grid is within 3 % of that mean, and all 54 of its
   runs beat jkf_rate's rule on magnitude, 52 on direction too (12 bits S4: 8.31° / 13.98 % →
   5.89° / 8.67 %). The faster rule is worse for steady forces (S1, S3, S5: jkf's) and for free
   motion (S2: jkf_rate's);
@@ -277,7 +278,8 @@ class JumpKF:
 
     @classmethod
     def brake_aware(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
-        """``jkf_brake``: ``jkf_rate`` with the brakes' sign uncertainty in the model (module docstring)."""
+        """``jkf_brake``: ``jkf_rate``'s model with the brakes' sign uncertainty in it, and its own
+        noise rule (module docstring)."""
         return cls(c_d, dt, bits, tau_u=BRAKE_SCALE, a_m=BRAKE_ACCEL, order=2, space="joint",
                    brakes_in_model=True)
 

@@ -68,6 +68,16 @@ def test_bench_loop_writes_the_issue_schema(tmp_path):
     assert 700 <= doc["cycles"] + doc["missed_frames"] <= 1600  # ~1.5 s at 1 kHz
     assert doc["machine_floor"]["cycles"] > 100 and doc["chain_floor"]["cycles"] > 100
     assert isinstance(doc["targets_met"], bool) and isinstance(doc["chain_floor_meets_jitter_target"], bool)
-    # the emulator's own release lateness, parsed from its last status line (counts, not timing)
+    # the emulator's own release lateness, from its last status line (counts, not timing)
     late = doc["emulator_late_over_100us"]
     assert isinstance(late, int) and 0 <= doc["emulator_late_over_500us"] <= late
+
+
+def test_bench_loop_takes_the_emulators_last_status_line():
+    from tools.bench_loop import emulator_lateness
+
+    out = ("t=   1.000 s  k=1000  late>0.1ms=2 late>0.5ms=1 max=0.7ms\n"
+           "t=   2.000 s  k=2000  late>0.1ms=5 late>0.5ms=1 max=0.9ms\n"
+           "done: t=   2.500 s  k=2500  late>0.1ms=7 late>0.5ms=2 max=1.2ms\n")
+    assert emulator_lateness(out) == (7, 2, 1.2)  # the totals of the whole run
+    assert emulator_lateness("no status line") is None

@@ -902,7 +902,9 @@ def run_fuzz_direct(n: int = 100_000, seed: int = 11) -> dict:
 def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: int = 3000) -> dict:
     """Fuzzed frames through the bus while the daemon runs against the emulator (lockstep,
     in-process ``virtual``; the device advances alone after 2 ms without an answer), from the
-    moment the daemon has identified both nodes."""
+    moment the daemon has identified both nodes. The device runs until every fuzzed frame is
+    sent and at least ``samples`` samples have passed (a lockstep device paced by a fast host
+    would otherwise end the run before a slower fuzzer has sent them all)."""
     from driver.config import parse_config
     from driver.daemon import Daemon
     from firmware_sim.emulator import Emulator
@@ -935,8 +937,11 @@ def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: in
                     fz.send(m)
                     sent[0] += 1
                 time.sleep(0.0002)
+            while emu.running and emu.k < samples and time.monotonic() < end:
+                time.sleep(0.001)
+            emu.stop()
 
-        emu.start(samples * emu.dt)
+        emu.start(None)  # until the fuzzer stops it
         th = threading.Thread(target=fuzz, daemon=True)
         th.start()
         _stop_when(emu, daemon, margin=0.1)

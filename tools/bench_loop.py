@@ -106,6 +106,19 @@ def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) 
 TARGETS = {"compute_p99_us": 200, "jitter_p99_us": 100, "overrun_pct": 0.1}
 
 
+_LATE = re.compile(r"late>0\.1ms=(\d+) late>0\.5ms=(\d+) max=([\d.]+)ms")
+
+
+def emulator_lateness(sim_out: str) -> tuple[int, int, float] | None:
+    """(releases late > 0.1 ms, > 0.5 ms, the latest [ms]) from the emulator's LAST status line
+    (its counts are totals since start; the final ``done:`` line has the whole run's)."""
+    found = _LATE.findall(sim_out)
+    if not found:
+        return None
+    a, b, c = found[-1]
+    return int(a), int(b), float(c)
+
+
 def _jitter_ok(t: dict) -> bool:
     return t["period_jitter_us"]["p99"] <= TARGETS["jitter_p99_us"]
 
@@ -191,7 +204,7 @@ def run(args: argparse.Namespace) -> dict:
         sim_out = stop_child(sim) if sim is not None else ""
         if hub is not None:
             stop_child(hub)
-    done = re.search(r"late>0\.1ms=(\d+) late>0\.5ms=(\d+) max=([\d.]+)ms", sim_out)
+    done = emulator_lateness(sim_out)
     out = {
         "compute_us": summary["compute_us"],
         "period_jitter_us": summary["period_jitter_us"],
@@ -206,9 +219,9 @@ def run(args: argparse.Namespace) -> dict:
         "rt": summary["rt"],
         "scenario": args.scenario,
         "log_can": bool(args.log_can),
-        "emulator_late_over_100us": int(done.group(1)) if done else None,
-        "emulator_late_over_500us": int(done.group(2)) if done else None,
-        "emulator_max_late_ms": float(done.group(3)) if done else None,
+        "emulator_late_over_100us": done[0] if done else None,
+        "emulator_late_over_500us": done[1] if done else None,
+        "emulator_max_late_ms": done[2] if done else None,
         "loadavg_before": load_before,
         "loadavg_after": os.getloadavg(),
         "targets": dict(TARGETS),
