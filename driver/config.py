@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.force_approx import NORMAL_WEIGHT
-from estimator.jump_kf import RULES, SCALES
+from estimator.jump_kf import RULES
 from estimator.observers import make_observer as _make_observer
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
@@ -113,8 +113,8 @@ class DaemonConfig:
         return base if gravity else base.without_gravity()
 
     def gain(self) -> float:
-        if self.observer in JKF_KINDS:  # fixed rules, no gain (the rule's input scale)
-            return SCALES[self.observer]
+        if self.observer in JKF_KINDS:  # fixed rules, no gain: report the rule's input scale
+            return RULES[self.observer](self.params().c_d, self.encoder_bits, self.dt).gain
         if self.observer_gain is not None:
             return self.observer_gain
         scn = self.scenario

@@ -328,5 +328,3 @@ class JumpKF:
 #: the fixed rules by name: (c_d, bits, dt) -> JumpKF, for the daemon config, the offline runner,
 #: the benchmarks and the warm-up
 RULES = {"jkf": JumpKF.steady, "jkf_rate": JumpKF.tracking, "jkf_brake": JumpKF.brake_aware}
-#: ... and each rule's input scale (the estimator's reported tuning knob)
-SCALES = {"jkf": STEADY_SCALE, "jkf_rate": TRACKING_SCALE, "jkf_brake": BRAKE_SCALE}

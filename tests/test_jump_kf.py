@@ -157,7 +157,7 @@ def test_brake_torque_belief_is_the_mean_and_variance_of_the_signed_torque():
     assert brake_torque_belief(0.1, 0.3, 1e-8) == (-0.1, 0.0)  # sure of the sign: −u·sign(m)
 
 
-def test_brake_aware_filter_equals_jkf_rate_where_the_sign_is_sure():
+def test_brake_aware_filter_equals_a_sign_told_filter_where_the_sign_is_sure():
     """Joints moving far outside the rate's uncertainty: jkf_brake given the magnitudes is jkf_rate
     given the signed torque −u·sign(θ̇) (with jkf_brake's noise rule), step for step."""
     from estimator.jump_kf import BRAKE_ACCEL, BRAKE_SCALE
