@@ -141,7 +141,12 @@ def test_fuzzed_frames_through_the_bus_while_the_daemon_runs() -> None:
     r = run_fuzz_bus(5000, seed=12, samples=1000)
     assert r["crashes"] == 0, r["error"]
     assert r["frames"] == 5000 and r["all_received"] and r["bad_match"], r
-    assert r["cycles"] > 500  # it went on controlling
+    # it went on controlling to the end: the brake node took a command within the run's last 20
+    # samples, and the daemon stepped on a good share of them (the share depends on the machine's
+    # speed: a lockstep device that waits 2 ms for an answer runs ahead of a slow host under the
+    # fuzz — 432 to 895 of ~1000 seen, 2026-12-17)
+    assert r["node_idle_at_end"] is not None and r["node_idle_at_end"] < 20, r
+    assert r["cycles"] > r["samples"] / 4, r
 
 
 def frame(aid: int, data: bytes, **kw) -> can.Message:

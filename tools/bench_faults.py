@@ -955,6 +955,8 @@ def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: in
         c = _client_counts(daemon.client)
         # the device's own frames: all valid; the fuzzer's: as expected
         dev_frames = emu.tx_frames
+        node = emu.brake  # samples since the brake node last accepted a command, at the end
+        idle_at_end = None if node.last_valid is None else node.n - node.last_valid
     finally:
         for b in (dev, host, fz):
             b.shutdown()
@@ -964,7 +966,8 @@ def run_fuzz_bus(n: int = 20_000, seed: int = 12, scenario: int = 3, samples: in
             "all_received": all_in, "bad_frames": c["bad"], "bad_expected": want["bad"], "bad_match": bad_ok,
             "crashes": int(error is not None or emu.thread_error is not None), "error": error,
             "cycles": summary.get("cycles"), "step_errors": summary.get("step_errors"),
-            "stale_events": summary.get("stale_events")}
+            "stale_events": summary.get("stale_events"), "samples": emu.k,
+            "node_idle_at_end": idle_at_end}
 
 
 # ---------------------------------------------------------------------------------------------------
