@@ -15,12 +15,16 @@ clock and no bus, and every input it depends on is in its arguments. Stages, in 
    user force is the observer's estimate (sensorless) or, with ``user_force="sensor"``, the
    handle force-sensor reading carried by the measurement (the paper's baseline). When the
    measurement carries a force reading, the controller is also run with the *other* input on the
-   same state, so the cost of replacing the sensor by the estimate is in the telemetry;
+   same state, so the cost of replacing the sensor by the estimate is in the telemetry. A
+   joint-state estimator that says which joints' direction it is not sure of (``sign_doubt``,
+   ``jkf_brake``) has those brakes released, for both inputs (a controller with a ``free``
+   argument re-optimises the others, a user's own controller gets those joints zeroed);
 6. brake map — torque magnitudes → coil currents (linear, or a stateful hysteresis inverse).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -107,11 +111,14 @@ class ControlStep:
         self.dt = float(dt)
         self.velocity = velocity
         self.controller = controller
+        #: the controller can hold joints at zero torque itself (ForceApproximation's ``free``)
+        self._takes_free = controller is not None and "free" in inspect.signature(controller).parameters
         self.scene = scene
         self.brake_map = brake_map
         self.user_force = user_force
         #: the observer estimates the joint rates itself (from the angles and the model)
         self.joint_state = hasattr(observer, "rate")
+        self._doubt = getattr(self.observer, "sign_doubt", None) if self.joint_state else None
         if self.joint_state and velocity is not None:
             raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
 
@@ -151,6 +158,9 @@ class ControlStep:
         if self.joint_state:  # the estimator has just updated θ̇: the rest of the cycle uses it
             qd = self.observer.rate(obs)
             terms = self.dyn.terms(meas.theta, qd, x, J)
+        # joints whose direction the estimator is not sure of: the controller releases their
+        # brakes (estimator.jump_kf, jkf_brake's SURE_SIGN)
+        free = self._sign_doubt(obs) if self.controller is not None else None
         F_hat = mat3.matTvec(J, tau_hat)
         xdot = mat3.matvec(terms.Jinv, qd)
         F_d = ZERO3 if F_d is None else F_d
@@ -162,10 +172,10 @@ class ControlStep:
                 main, alt = (meas.force, None), (F_hat, tau_hat)
             else:
                 main, alt = (F_hat, tau_hat), (meas.force, None) if meas.force is not None else None
-            tau_cmd, F_d = self._control(terms, x, xdot, meas.t, main[0], main[1], F_d)
+            tau_cmd, F_d = self._control(terms, x, xdot, meas.t, main[0], main[1], F_d, free)
             F_disp = mat3.matTvec(J, tau_cmd)
             if alt is not None:
-                tau_alt, _ = self._control(terms, x, xdot, meas.t, alt[0], alt[1], F_d)
+                tau_alt, _ = self._control(terms, x, xdot, meas.t, alt[0], alt[1], F_d, free)
                 F_alt = mat3.matTvec(J, tau_alt)
         brake, current, tau_applied = state.brake, ZERO3, tau_cmd
         if self.brake_map is not None:
@@ -195,11 +205,24 @@ class ControlStep:
                 out[i] = mag[i] if tau_cmd[i] > 0.0 else -mag[i]
         return (out[0], out[1], out[2])
 
-    def _control(self, terms, x, xdot, t, F_user, tau_user, F_d):
+    def _control(self, terms, x, xdot, t, F_user, tau_user, F_d, free=None):
         """(τ, F_d) for one user-force input; a scene, if any, sets F_d from that input."""
         S = None
         if self.scene is not None:
             F_d, S = self.scene(t, x, xdot, F_user)
         if tau_user is None:
             tau_user = mat3.matTvec(terms.Jinv, F_user)
-        return self.controller(terms, F_user, F_d, tau_user, S), F_d
+        if free is None:
+            return self.controller(terms, F_user, F_d, tau_user, S), F_d
+        if self._takes_free:
+            return self.controller(terms, F_user, F_d, tau_user, S, free=free), F_d
+        tau = self.controller(terms, F_user, F_d, tau_user, S)  # a controller of the user's own
+        return (0.0 if free[0] else tau[0], 0.0 if free[1] else tau[1], 0.0 if free[2] else tau[2]), F_d
+
+    def _sign_doubt(self, obs) -> tuple[bool, bool, bool] | None:
+        """Joints whose motion sign the joint-state estimator doubts (None: none, or no such
+        estimator)."""
+        if self._doubt is None:
+            return None
+        d = self._doubt(obs)
+        return d if d is not None and (d[0] or d[1] or d[2]) else None

@@ -12,7 +12,8 @@ The displayable forces are the image Jᵀ·box. The controller returns the signe
 
     τ* = argmin_{lo ≤ τ ≤ hi} ‖S (Jᵀ τ − F_d)‖²         (weight W = SᵀS, default S = I)
 
-solved exactly by enumerating the 27 active-set patterns of the 3-variable box (each variable at
+(joints the caller marks ``free`` are held at τ_i = 0: released), solved exactly by enumerating
+the 27 active-set patterns of the 3-variable box (each variable at
 its lower bound, its upper bound or free; the free ones from the reduced normal equations) and
 keeping the best feasible candidate. The problem is convex and τ = 0 is always feasible, so the
 result is the global optimum and never worse than releasing the brakes: ‖S(Jᵀτ* − F_d)‖ ≤ ‖S F_d‖.
@@ -65,6 +66,7 @@ NORMAL_WEIGHT = 1e4
 
 IDENTITY = mat3.IDENTITY
 _ZERO3 = (0.0, 0.0, 0.0)
+_NOT_FREE = (False, False, False)
 # a reduced system whose det(Q_FF) is below this fraction of Π Q_ii is treated as singular
 _SING = 1e-13
 # relative tolerance for a free variable to count as inside its bounds (it is then clipped)
@@ -182,9 +184,13 @@ def admissible_box(qd: tuple, M: tuple, Cqd: tuple, G: tuple, tau_in: tuple, tma
 
 @njit
 def force_approx_kernel(qd: tuple, J: tuple, M: tuple, Cqd: tuple, G: tuple, tau_in: tuple,
-                        F_d: tuple, S: tuple, tmax: float, eps: float, acc_eps: float) -> tuple:
-    """τ* of the module docstring, one call per cycle."""
+                        F_d: tuple, S: tuple, tmax: float, eps: float, acc_eps: float,
+                        free: tuple = (False, False, False)) -> tuple:
+    """τ* of the module docstring, one call per cycle; ``free`` joints are held at τ = 0."""
     lo, hi = admissible_box(qd, M, Cqd, G, tau_in, tmax, eps, acc_eps)
+    if free[0] or free[1] or free[2]:
+        lo = (0.0 if free[0] else lo[0], 0.0 if free[1] else lo[1], 0.0 if free[2] else lo[2])
+        hi = (0.0 if free[0] else hi[0], 0.0 if free[1] else hi[1], 0.0 if free[2] else hi[2])
     A = mat3.matmul(S, mat3.transpose(J))
     tau, _ = box_lsq(A, mat3.matvec(S, F_d), lo, hi)
     return tau
@@ -241,10 +247,12 @@ class ForceApproximation:
                               self.tmax, self.eps, self.acc_eps)
 
     def __call__(self, terms: JointTerms, F_user: mat3.Vec3, F_d: mat3.Vec3,
-                 tau_user: mat3.Vec3, S: mat3.Mat3 | None = None) -> mat3.Vec3:
+                 tau_user: mat3.Vec3, S: mat3.Mat3 | None = None,
+                 free: tuple[bool, bool, bool] | None = None) -> mat3.Vec3:
         return force_approx_kernel(terms.theta_dot, terms.J, terms.M, terms.Cqd, terms.G,
                                    tuple(tau_user), tuple(F_d), IDENTITY if S is None else S,
-                                   self.tmax, self.eps, self.acc_eps)
+                                   self.tmax, self.eps, self.acc_eps,
+                                   _NOT_FREE if free is None else free)
 
 
 #: a scene: (t, x, ẋ, F_user) -> (F_d, S or None); see estimator.scenes

@@ -40,7 +40,17 @@ scenario and resolution (R scales with the encoder, nothing else does):
   whose torque is not white noise but a persistent unknown: where the variance exceeds half of u²
   (``held``), ``StillJointGuard`` takes the joint as it takes still ones (no brake torque fed, the
   output extrapolated and clipped to what the hold allows). For controllers that hold and release
-  joints (S4, S6). Its own rule: τ_u = 3 mN·m and a_m = 50 rad/s² — a filter whose brakes stick,
+  joints (S4, S6). It also tells the controller which joints' direction it is not sure of
+  (``sign_doubt``: |E[sign θ̇]| < ``SURE_SIGN`` = 0.9999, i.e. |m| < 3.9 σ), and the controller
+  releases those brakes: a brake engaged on a joint of doubtful direction either holds it (the
+  user's torque unobservable) or acts with a sign the filter can only guess. With the baseline
+  controller it chattered there, engaging and releasing every other sample as the rate estimate
+  crossed zero, and held joints 2 % of the time. SURE_SIGN chosen once by the mean of S4's and
+  S6's errors relative to the paper at 12, 14 and 16 bits over {0.95, 0.99, 0.999, 0.9999}
+  (0.498, 0.455, 0.432, 0.429; without the release 0.620); the rendered force (Jᵀ of the brakes'
+  actual torques against F_d) stays within 1.2 points of the baseline on S4 and is 4–5 points
+  closer on S6. jkf's S3 and S5 were worse with it (S3 2.86° / 2.01 % → 3.01° / 2.65 % at 0.99),
+  so the other rules do not ask. Its own rule: τ_u = 3 mN·m and a_m = 50 rad/s² — a filter whose brakes stick,
   slip and reverse has to let its rate and its torque move faster than in free motion. Chosen once
   on a 3×3 grid (τ_u 2–4 mN·m × a_m 30–50 rad/s²) by the mean of S4's and S6's errors relative to
   the paper at 12, 14 and 16 bits (a_m = 100 beyond it was worse at 14 bits: S4 4.85° / 6.57 %, S6
@@ -215,6 +225,9 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
 #: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
 #: (sign belief |E| < 1/√2: more doubtful than sure)
 HOLD_VARIANCE = 0.5
+#: jkf_brake: the controller may brake a joint only where this filter is sure of its direction,
+#: |E[sign θ̇]| = |erf(m / (√2 σ))| ≥ SURE_SIGN (|m| ≥ 3.9 σ); elsewhere the brake is released
+SURE_SIGN = 0.9999
 #: the rules' input scales: F_u [N] of jkf (task-space force), τ_u [N·m] of jkf_rate and jkf_brake
 #: (joint torque)
 STEADY_SCALE = 3e-4
@@ -317,6 +330,18 @@ class JumpKF:
         for i in range(3):
             _, var = brake_torque_belief(tau_a[i], state.z[3 + i], state.P[3 + i, 3 + i])
             out.append(tau_a[i] != 0.0 and var > HOLD_VARIANCE * tau_a[i] * tau_a[i])
+        return (out[0], out[1], out[2])
+
+    def sign_doubt(self, state: JumpKFState) -> tuple[bool, bool, bool] | None:
+        """Joints whose direction this filter is not sure of, |E[sign θ̇]| < ``SURE_SIGN``, for the
+        controller to release (``jkf_brake`` only, else None; module docstring)."""
+        if not self.brakes_in_model:
+            return None
+        z, P = state.z, state.P
+        out = []
+        for i in range(3):
+            e = math.erf(z[3 + i] / math.sqrt(2.0 * max(P[3 + i, 3 + i], 1e-30)))
+            out.append(abs(e) < SURE_SIGN)
         return (out[0], out[1], out[2])
 
     @staticmethod

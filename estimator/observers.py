@@ -183,6 +183,11 @@ class StillJointGuard:
         """The inner joint-state estimator's rate estimate (see ControlStep)."""
         return self.inner.rate(state.inner)
 
+    def sign_doubt(self, state: GuardState) -> tuple[bool, bool, bool] | None:
+        """The inner estimator's joints of doubtful direction, if it says (``jkf_brake``)."""
+        f = getattr(self.inner, "sign_doubt", None)
+        return f(state.inner) if f is not None else None
+
     def step(self, state: GuardState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[GuardState, mat3.Vec3]:
         qd = terms.theta_dot

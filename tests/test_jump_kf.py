@@ -182,9 +182,10 @@ def test_brake_aware_filter_equals_a_sign_told_filter_where_the_sign_is_sure():
 
 def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
     """S4 and S6 (hysteresis compensated), 14 bits: the controller holds, releases and reverses
-    joints. Measured S4 4.63° / 5.53 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
-    S6 5.73° / 6.37 % against 8.41° / 10.13 % (paper 13.78° / 11.15 %): half the paper's
-    direction error on both, beating its magnitude error."""
+    joints. Measured S4 2.93° / 3.66 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
+    S6 5.10° / 5.41 % against 8.41° / 10.13 % (paper 13.78° / 11.15 %), with the controller
+    releasing the joints whose direction jkf_brake is not sure of (tests/test_release_doubtful.py
+    asserts half the paper's errors)."""
     sens = Sensing("encoder_kalman", encoder_bits=14)
     for sid, gain in ((4, 0.7), (6, 0.8)):
         m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
