@@ -96,6 +96,15 @@ def brake_torque_belief(u: float, m: float, p: float) -> tuple:
 
 
 @njit
+def _doubtful(z, P, sure: float) -> tuple:
+    """Per joint: |E[sign θ̇]| = |erf(m / (√2 σ))| < ``sure`` under the belief θ̇ ~ N(m, σ²)."""
+    d = [False, False, False]
+    for i in range(3):
+        d[i] = abs(math.erf(z[3 + i] / math.sqrt(2.0 * max(P[3 + i, 3 + i], 1e-30)))) < sure
+    return (d[0], d[1], d[2])
+
+
+@njit
 def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
@@ -337,12 +346,7 @@ class JumpKF:
         controller to release (``jkf_brake`` only, else None; module docstring)."""
         if not self.brakes_in_model:
             return None
-        z, P = state.z, state.P
-        out = []
-        for i in range(3):
-            e = math.erf(z[3 + i] / math.sqrt(2.0 * max(P[3 + i, 3 + i], 1e-30)))
-            out.append(abs(e) < SURE_SIGN)
-        return (out[0], out[1], out[2])
+        return _doubtful(state.z, state.P, SURE_SIGN)
 
     @staticmethod
     def rate(state: JumpKFState) -> mat3.Vec3:
