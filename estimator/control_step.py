@@ -84,6 +84,14 @@ Scene = Callable[..., tuple]
 USER_FORCE = ("observer", "sensor")
 
 
+def _takes_free(controller: Callable) -> bool:
+    """Whether a controller accepts ``free=`` (joints to hold at zero torque)."""
+    try:
+        return "free" in inspect.signature(controller).parameters
+    except (TypeError, ValueError):  # a callable without a signature: zero its output instead
+        return False
+
+
 class ControlStep:
     """One 1 kHz cycle of the host: measurement → estimate → brake command."""
 
@@ -112,7 +120,7 @@ class ControlStep:
         self.velocity = velocity
         self.controller = controller
         #: the controller can hold joints at zero torque itself (ForceApproximation's ``free``)
-        self._takes_free = controller is not None and "free" in inspect.signature(controller).parameters
+        self._takes_free = controller is not None and _takes_free(controller)
         self.scene = scene
         self.brake_map = brake_map
         self.user_force = user_force
