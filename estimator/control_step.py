@@ -75,7 +75,8 @@ class Telemetry(NamedTuple):
     F_disp_alt: mat3.Vec3 | None = None  # the same with the other user-force input [N]
 
 
-#: controller(terms, F_user, F_d, tau_user, S) -> signed brake torque (estimator.force_approx)
+#: controller(terms, F_user, F_d, tau_user, S[, free=]) -> signed brake torque (estimator.force_approx;
+#: ``free``: joints to release, passed only to a controller that takes it by keyword)
 Controller = Callable[..., mat3.Vec3]
 #: scene(t, x, ẋ, F_user) -> (F_d, S) (estimator.scenes)
 Scene = Callable[..., tuple]
@@ -87,9 +88,10 @@ USER_FORCE = ("observer", "sensor")
 def _takes_free(controller: Callable) -> bool:
     """Whether a controller accepts ``free=`` (joints to hold at zero torque)."""
     try:
-        return "free" in inspect.signature(controller).parameters
+        p = inspect.signature(controller).parameters.get("free")
     except (TypeError, ValueError):  # a callable without a signature: zero its output instead
         return False
+    return p is not None and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
 
 
 class ControlStep:

@@ -219,7 +219,8 @@ def surface_weight(n: mat3.Vec3, weight: float = NORMAL_WEIGHT) -> mat3.Mat3:
 
 
 class ForceApproximation:
-    """The controller ControlStep calls: ``(terms, F_user, F_d, tau_user, S=None) -> τ``.
+    """The controller ControlStep calls: ``(terms, F_user, F_d, tau_user, S=None, free=None) -> τ``
+    (``free``: joints held at τ = 0, released).
 
     ``tau_user`` (J⁻ᵀ F_user) sets the predicted motion of still joints; ``F_user`` itself is
     not needed here (it is for scenes that depend on it). ``S`` is an optional weight square
@@ -260,26 +261,29 @@ SceneFn = Callable[[float, mat3.Vec3, mat3.Vec3, mat3.Vec3], tuple]
 
 
 def scene_control(controller: ForceApproximation, scene: SceneFn, terms: JointTerms, t: float,
-                  x: mat3.Vec3, F_user: mat3.Vec3, tau_user: mat3.Vec3 | None = None
-                  ) -> tuple[mat3.Vec3, mat3.Vec3]:
-    """One cycle with a scene: (τ, F_d). ẋ = J⁻¹θ̇; τ_user defaults to J⁻ᵀ F_user."""
+                  x: mat3.Vec3, F_user: mat3.Vec3, tau_user: mat3.Vec3 | None = None,
+                  free: tuple[bool, bool, bool] | None = None) -> tuple[mat3.Vec3, mat3.Vec3]:
+    """One cycle with a scene: (τ, F_d). ẋ = J⁻¹θ̇; τ_user defaults to J⁻ᵀ F_user; ``free``
+    joints released."""
     xdot = mat3.matvec(terms.Jinv, terms.theta_dot)
     F_d, S = scene(t, x, xdot, F_user)
     tu = user_torque(terms, F_user) if tau_user is None else tau_user
-    return controller(terms, F_user, F_d, tu, S), F_d
+    return controller(terms, F_user, F_d, tu, S, free), F_d
 
 
 def compare_inputs(controller: ForceApproximation, scene: SceneFn, terms: JointTerms, t: float,
                    x: mat3.Vec3, F_est: mat3.Vec3, F_true: mat3.Vec3,
-                   tau_est: mat3.Vec3 | None = None) -> tuple[mat3.Vec3, mat3.Vec3]:
+                   tau_est: mat3.Vec3 | None = None,
+                   free: tuple[bool, bool, bool] | None = None) -> tuple[mat3.Vec3, mat3.Vec3]:
     """Displayed forces Jᵀτ at one state with the estimated and with the true user force.
 
-    Both runs see the same state (terms, x, t); the scene is re-evaluated with each force, so a
-    surface scene's F_d follows its input too. ``tau_est`` defaults to J⁻ᵀ F_est (pass the
-    observer's τ̂ to use exactly what ControlStep used).
+    Both runs see the same state (terms, x, t) and release the same ``free`` joints; the scene is
+    re-evaluated with each force, so a surface scene's F_d follows its input too. ``tau_est``
+    defaults to J⁻ᵀ F_est (pass the observer's τ̂, and the joints ControlStep released, to use
+    exactly what ControlStep used).
     """
-    tau_e, _ = scene_control(controller, scene, terms, t, x, F_est, tau_est)
-    tau_t, _ = scene_control(controller, scene, terms, t, x, F_true, None)
+    tau_e, _ = scene_control(controller, scene, terms, t, x, F_est, tau_est, free)
+    tau_t, _ = scene_control(controller, scene, terms, t, x, F_true, None, free)
     return displayed_force(terms.J, tau_e), displayed_force(terms.J, tau_t)
 
 

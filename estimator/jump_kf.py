@@ -45,16 +45,17 @@ scenario and resolution (R scales with the encoder, nothing else does):
   releases those brakes: a brake engaged on a joint of doubtful direction either holds it (the
   user's torque unobservable) or acts with a sign the filter can only guess. With the baseline
   controller it chattered there, engaging and releasing every other sample as the rate estimate
-  crossed zero, and held joints 2 % of the time. SURE_SIGN chosen once by the mean of S4's and
-  S6's errors relative to the paper at 12, 14 and 16 bits over {0.95, 0.99, 0.999, 0.9999}
-  (0.498, 0.455, 0.432, 0.429; without the release 0.620); the rendered force (Jᵀ of the brakes'
-  actual torques against F_d) stays within 1.2 points of the baseline on S4 and is 4–5 points
-  closer on S6. jkf's S3 and S5 were worse with it (S3 2.86° / 2.01 % → 3.01° / 2.65 % at 0.99),
-  so the other rules do not ask. Its own rule: τ_u = 3 mN·m and a_m = 50 rad/s² — a filter whose brakes stick,
-  slip and reverse has to let its rate and its torque move faster than in free motion. Chosen once
-  on a 3×3 grid (τ_u 2–4 mN·m × a_m 30–50 rad/s²) by the mean of S4's and S6's errors relative to
-  the paper at 12, 14 and 16 bits (a_m = 100 beyond it was worse at 14 bits: S4 4.85° / 6.57 %, S6
-  6.85° / 7.57 %). The whole grid is within 3 % of that mean, and all 54 of its
+  crossed zero. SURE_SIGN: by the mean of S4's and S6's errors relative to the paper at 12, 14 and
+  16 bits, 0.95 … 0.99999 gave 0.498, 0.455, 0.432, 0.429, 0.406 (0.620 without the release);
+  stricter values keep buying estimation with rendering (tools/rendering.py, S4 at 14 bits: the
+  gap to the best displayable force 17.9 % without, 19.0 % at 0.9999, 21.0 % at 1 − 10⁻¹²) and
+  0.9999 is the knee of that trade. jkf's S3 and S5 were worse with it (S3 2.86° / 2.01 % →
+  3.01° / 2.65 % at 0.99), so the other rules do not ask. Its own rule: τ_u = 3 mN·m and
+  a_m = 50 rad/s² — a filter whose brakes stick, slip and reverse has to let its rate and its
+  torque move faster than in free motion. Chosen once on a 3×3 grid (τ_u 2–4 mN·m × a_m 30–50
+  rad/s²) by the mean of S4's and S6's errors relative to the paper at 12, 14 and 16 bits (a_m =
+  100 beyond it was worse at 14 bits: S4 4.85° / 6.57 %, S6 6.85° / 7.57 %). The whole grid is
+  within 3 % of that mean, and all 54 of its
   runs beat jkf_rate's rule on magnitude, 52 on direction too (12 bits S4: 8.31° / 13.98 % →
   5.89° / 8.67 %). The faster rule is worse for steady forces (S1, S3, S5: jkf's) and for free
   motion (S2: jkf_rate's);

@@ -184,8 +184,8 @@ def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
     """S4 and S6 (hysteresis compensated), 14 bits: the controller holds, releases and reverses
     joints. Measured S4 2.93° / 3.66 % against jkf_rate's 8.10° / 10.71 % (paper 10.31° / 8.61 %),
     S6 5.10° / 5.41 % against 8.41° / 10.13 % (paper 13.78° / 11.15 %), with the controller
-    releasing the joints whose direction jkf_brake is not sure of (tests/test_release_doubtful.py
-    asserts half the paper's errors)."""
+    releasing the joints whose direction jkf_brake is not sure of (without the release 4.63° /
+    5.53 % and 5.73° / 6.37 %: magnitude not halved)."""
     sens = Sensing("encoder_kalman", encoder_bits=14)
     for sid, gain in ((4, 0.7), (6, 0.8)):
         m = {est: table3(r.t, r.F_true, r.F_hat) for est in ("jkf_rate", "jkf_brake")
@@ -193,8 +193,9 @@ def test_brake_aware_filter_does_better_where_brakes_hold_and_release_joints():
         for key in ("mean_direction_error_deg", "mean_magnitude_error_pct"):
             assert m["jkf_brake"][key] < gain * m["jkf_rate"][key], (sid, key, m)
         paper = S[sid].paper
+        # half the paper's errors on both (the issue's 2×)
         assert m["jkf_brake"]["mean_direction_error_deg"] < paper.mean_direction_error_deg / 2, (sid, m)
-        assert m["jkf_brake"]["mean_magnitude_error_pct"] < paper.mean_magnitude_error_pct, (sid, m)
+        assert m["jkf_brake"]["mean_magnitude_error_pct"] < paper.mean_magnitude_error_pct / 2, (sid, m)
 
 
 def test_held_joints_are_those_whose_brake_sign_is_in_doubt():

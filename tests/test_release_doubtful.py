@@ -3,15 +3,12 @@ the controller's ``free`` joints, ControlStep's wiring, and the rule against the
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-import pytest
 from scipy.optimize import lsq_linear
 from scipy.stats import norm
 
 from estimator.control_step import ControlStep, Measurement
-from estimator.force_approx import ForceApproximation, box_lsq, force_approx_kernel
+from estimator.force_approx import ForceApproximation, admissible_box, box_lsq, force_approx_kernel
 from estimator.jump_kf import SURE_SIGN, JumpKF
 from estimator.kinematics import Kinematics
 from estimator.params import PAPER
@@ -48,19 +45,33 @@ def test_free_joints_get_zero_and_the_others_the_optimum_without_them():
     assert checked > 200
 
 
-def test_the_controller_passes_free_to_its_box():
+def test_the_kernel_releases_free_joints_in_its_own_box():
+    """force_approx_kernel with ``free``: zero on the free joints, the others scipy's bounded least
+    squares over the columns left, within the admissible box the kernel itself computes."""
     kin = Kinematics(P0)
-    x = (0.01, -0.005, 0.115)
-    J = tuple(map(float, kin.jacobian(x).ravel()))
+    rng = np.random.default_rng(4)
     M = (1e-3, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0, 1e-3)
-    qd, z3 = (0.5, -0.4, 0.3), (0.0, 0.0, 0.0)
-    F_d = _inside(kin, x)
-    args = (qd, J, M, z3, z3, z3, F_d, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), P0.brake_max_torque,
-            2e-3, 2.0)
-    full = force_approx_kernel(*args)
-    assert all(t != 0.0 for t in full)  # every brake used without the release
-    part = force_approx_kernel(*args, (True, False, False))
-    assert part[0] == 0.0 and part[1:] != full[1:]  # the others re-optimised without joint 0
+    z3 = (0.0, 0.0, 0.0)
+    eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    tmax = P0.brake_max_torque
+    for _ in range(200):
+        x = (rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.09, 0.14))
+        A = kin.jacobian(x).T
+        J = tuple(map(float, kin.jacobian(x).ravel()))
+        qd = tuple(float(v) for v in rng.choice([-0.5, 0.5], 3))
+        F_d = tuple(float(f) for f in rng.normal(size=3) * 3.0)
+        free = tuple(bool(f) for f in rng.integers(0, 2, 3))
+        args = (qd, J, M, z3, z3, z3, F_d, eye, tmax, 2e-3, 2.0)
+        lo, hi = admissible_box(qd, M, z3, z3, z3, tmax, 2e-3, 2.0)
+        tau = np.array(force_approx_kernel(*args, free))
+        keep = [i for i in range(3) if not free[i]]
+        assert all(tau[i] == 0.0 for i in range(3) if free[i])
+        if keep:
+            ref = lsq_linear(A[:, keep], np.array(F_d), bounds=(np.array(lo)[keep], np.array(hi)[keep]),
+                             method="bvls", tol=1e-15).x
+            np.testing.assert_allclose(tau[keep], ref, atol=1e-9)
+        if not any(free):
+            assert tuple(tau) == force_approx_kernel(*args)  # the default: nothing released
 
 
 def test_sign_doubt_is_the_rate_belief_below_sure_sign():
@@ -76,13 +87,15 @@ def test_sign_doubt_is_the_rate_belief_below_sure_sign():
     P = st.P.copy()
     P[3:6, 3:6] = np.eye(3) * sigma**2
     z = st.z.copy()
-    z[3:6] = (3.0 * sigma, -4.5 * sigma, 0.5 * sigma)
-    st = st._replace(z=z, P=P)
-    doubt = brake.sign_doubt(st)
-    for i in range(3):
-        sure = max(norm.cdf(z[3 + i] / sigma), norm.sf(z[3 + i] / sigma))
-        assert doubt[i] == (sure < (1.0 + SURE_SIGN) / 2.0)
-    assert doubt == (True, False, True)
+    for rates, want in (((3.0, -4.5, 0.5), (True, False, True)),
+                        ((3.85, -3.95, 3.95), (True, False, False))):  # either side of 3.89 σ
+        z[3:6] = np.array(rates) * sigma
+        st = st._replace(z=z, P=P)
+        doubt = brake.sign_doubt(st)
+        for i in range(3):
+            sure = max(norm.cdf(z[3 + i] / sigma), norm.sf(z[3 + i] / sigma))
+            assert doubt[i] == (sure < (1.0 + SURE_SIGN) / 2.0)
+        assert doubt == want
     assert JumpKF.tracking(P0.c_d, 14).sign_doubt(st) is None  # the other rules do not ask
     assert JumpKF.steady(P0.c_d, 14).sign_doubt(st) is None
 
@@ -137,22 +150,33 @@ def test_control_step_releases_the_doubtful_joints_for_any_controller():
 
     assert _run(own, (True, False, True)) == (0.0, 0.02, 0.0)
     assert _run(own, (False, False, False)) == (-0.01, 0.02, -0.03)
-    assert math.isclose(SURE_SIGN, 0.9999)
+
+    class Opaque:  # a callable whose signature cannot be read
+        __signature__ = "not a signature"
+
+        def __call__(self, *a):
+            return (-0.01, 0.02, -0.03)
+
+    assert _run(Opaque(), (True, False, False)) == (0.0, 0.02, -0.03)
+
+    def positional(terms, F_user, F_d, tau_user, S=None, free=None, /):  # cannot take free=
+        return (-0.01, 0.02, -0.03)
+
+    assert _run(positional, (False, False, True)) == (-0.01, 0.02, 0.0)
 
 
-@pytest.mark.parametrize("sid", [4, 6])
-def test_jkf_brake_with_release_halves_both_paper_errors(sid):
-    """S4 and S6 (compensated), 14 bits: half the paper's direction AND magnitude error. Measured
-    S4 2.93° / 3.66 % (paper 10.31° / 8.61 %), S6 5.10° / 5.41 % (paper 13.78° / 11.15 %); without
-    the release 4.63° / 5.53 % and 5.73° / 6.37 %."""
-    from estimator.metrics import table3
-    from estimator.scenario import paper_scenarios
-    from estimator.sensing import Sensing
-    from tools.runner import run_scenario
-
-    scn = paper_scenarios()[sid]
-    r = run_scenario(scn, "jkf_brake", sensing=Sensing("encoder_kalman", encoder_bits=14),
-                     compensated=sid == 6)
-    m = table3(r.t, r.F_true, r.F_hat)
-    assert m["mean_direction_error_deg"] < scn.paper.mean_direction_error_deg / 2, m
-    assert m["mean_magnitude_error_pct"] < scn.paper.mean_magnitude_error_pct / 2, m
+def test_the_force_sensor_run_releases_the_same_joints():
+    """With a force reading the controller also runs on the true force (the telemetry's alternative
+    output): the same joints are released there."""
+    kin = Kinematics(P0)
+    x = (0.01, -0.005, 0.115)
+    F_d = _inside(kin, x)
+    for user_force in ("observer", "sensor"):
+        step = ControlStep(P0, _Told((False, True, False)), controller=ForceApproximation(P0),
+                           user_force=user_force)
+        st = step.initial_state(Measurement(0.0, kin.theta(*x), force=(1.0, 0.0, 0.0)), x)
+        _, cmd, tel = step.step(st, Measurement(1e-3, kin.theta(*x), force=(1.0, 0.0, 0.0)), F_d)
+        assert cmd.tau[1] == 0.0 and cmd.tau[0] != 0.0
+        J = kin.jacobian(x)
+        alt = np.linalg.solve(J.T, np.array(tel.F_disp_alt))  # the alternative run's torques
+        assert abs(alt[1]) < 1e-12 and abs(alt[0]) > 1e-6

@@ -13,7 +13,9 @@ impedance), what a handle force sensor would read.
 
 Scenarios with a desired force (S3–S6) run the force-approximation controller on the observer's
 estimate; ``controller_output_error_pct`` is 100·mean‖F_out(F̂) − F_out(F_in)‖ / mean‖F_out(F_in)‖,
-the controller's output with the estimate vs with the true force on the same state.
+the controller's output with the estimate vs with the true force on the same state;
+``rendering_gap_pct`` (JSON only, tools/rendering.py) is how far the force the brakes actually
+displayed was from the controller's output on the TRUE state and user torque.
 ``bound`` (JSON ``edge_bound``) is the indistinguishability bound of that run (tools/edge_bound.py):
 the mean direction error no causal estimator can beat, from the samples after each force edge
 during which the encoder counts equal those of the world without the edge. Scenarios with
@@ -37,6 +39,7 @@ from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
 from tools.edge_bound import edge_bound
+from tools.rendering import rendering_gap_pct
 from tools.runner import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
@@ -138,6 +141,7 @@ def row_for(res: RunResult) -> dict:
     }
     if res.controlled:
         row["controller_output_error_pct"] = output_error_pct(res.F_disp, res.F_disp_true)
+        row["rendering_gap_pct"] = rendering_gap_pct(res)
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in METRIC_KEYS}
     row["edge_bound"] = edge_bound(res)
