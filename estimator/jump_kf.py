@@ -99,10 +99,10 @@ def brake_torque_belief(u: float, m: float, p: float) -> tuple:
 @njit
 def _doubtful(z, P, sure: float) -> tuple:
     """Per joint: |E[sign θ̇]| = |erf(m / (√2 σ))| < ``sure`` under the belief θ̇ ~ N(m, σ²)."""
-    d = [False, False, False]
-    for i in range(3):
-        d[i] = abs(math.erf(z[3 + i] / math.sqrt(2.0 * max(P[3 + i, 3 + i], 1e-30)))) < sure
-    return (d[0], d[1], d[2])
+    s2 = math.sqrt(2.0)
+    return (abs(math.erf(z[3] / (s2 * math.sqrt(max(P[3, 3], 1e-30))))) < sure,
+            abs(math.erf(z[4] / (s2 * math.sqrt(max(P[4, 4], 1e-30))))) < sure,
+            abs(math.erf(z[5] / (s2 * math.sqrt(max(P[5, 5], 1e-30))))) < sure)
 
 
 @njit
@@ -235,6 +235,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
 #: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
 #: (sign belief |E| < 1/√2: more doubtful than sure)
 HOLD_VARIANCE = 0.5
+_HOLD_SIGN = math.sqrt(1.0 - HOLD_VARIANCE)
 #: jkf_brake: the controller may brake a joint only where this filter is sure of its direction,
 #: |E[sign θ̇]| = |erf(m / (√2 σ))| ≥ SURE_SIGN (|m| ≥ 3.9 σ); elsewhere the brake is released
 SURE_SIGN = 0.9999
@@ -333,14 +334,12 @@ class JumpKF:
     def held(self, state: JumpKFState, tau_a: mat3.Vec3) -> tuple[bool, bool, bool] | None:
         """Joints to treat as held still by their brake (``jkf_brake`` only, else None): where this
         filter's sign belief is more doubtful than sure, the brake torque's variance above
-        ``HOLD_VARIANCE`` · u² (StillJointGuard then handles them, as it does still joints)."""
+        ``HOLD_VARIANCE`` · u² (StillJointGuard then handles them, as it does still joints). That
+        variance is u²(1 − E²), E = E[sign θ̇], so it is the direction test at |E| < √(1 − HOLD_VARIANCE)."""
         if not self.brakes_in_model:
             return None
-        out = []
-        for i in range(3):
-            _, var = brake_torque_belief(tau_a[i], state.z[3 + i], state.P[3 + i, 3 + i])
-            out.append(tau_a[i] != 0.0 and var > HOLD_VARIANCE * tau_a[i] * tau_a[i])
-        return (out[0], out[1], out[2])
+        d = _doubtful(state.z, state.P, _HOLD_SIGN)
+        return (d[0] and tau_a[0] != 0.0, d[1] and tau_a[1] != 0.0, d[2] and tau_a[2] != 0.0)
 
     def sign_doubt(self, state: JumpKFState) -> tuple[bool, bool, bool] | None:
         """Joints whose direction this filter is not sure of, |E[sign θ̇]| < ``SURE_SIGN``, for the

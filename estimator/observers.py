@@ -174,6 +174,7 @@ class StillJointGuard:
         self.window = int(window)
         #: an inner estimator that models the brakes' sign itself says which joints are held
         self._held = getattr(inner, "held", None)
+        self._doubt = getattr(inner, "sign_doubt", None)
 
     def init(self, terms: JointTerms) -> GuardState:
         z = (0.0,) * self.HISTORY
@@ -185,8 +186,7 @@ class StillJointGuard:
 
     def sign_doubt(self, state: GuardState) -> tuple[bool, bool, bool] | None:
         """The inner estimator's joints of doubtful direction, if it says (``jkf_brake``)."""
-        f = getattr(self.inner, "sign_doubt", None)
-        return f(state.inner) if f is not None else None
+        return self._doubt(state.inner) if self._doubt is not None else None
 
     def step(self, state: GuardState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[GuardState, mat3.Vec3]:

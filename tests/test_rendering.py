@@ -9,7 +9,7 @@ from estimator.dynamics import Dynamics
 from estimator.force_approx import STILL_EPS, admissible_box
 from estimator.kinematics import Kinematics
 from estimator.scenario import paper_scenarios
-from tools.rendering import best_displayable, displayed, rendering_gap_pct
+from tools.rendering import best_and_displayed, rendering_gap_pct
 from tools.runner import run_scenario, scenario_params
 
 S4 = paper_scenarios()[4].with_(duration=0.6)
@@ -18,7 +18,7 @@ S4 = paper_scenarios()[4].with_(duration=0.6)
 def test_best_displayable_is_the_bounded_least_squares_on_the_true_state():
     """Oracle: scipy's bounded least squares in the admissible box of the true state."""
     res = run_scenario(S4, "momentum")
-    best = best_displayable(res)
+    best, shown = best_and_displayed(res)
     p = scenario_params(S4)
     kin = Kinematics(p)
     dyn = Dynamics(p, kin)
@@ -36,7 +36,7 @@ def test_best_displayable_is_the_bounded_least_squares_on_the_true_state():
     # the displayed force is the plant's brake torques through Jᵀ
     k = len(res.t) // 2
     J = np.array(kin.jacobian_flat(tuple(res.x[k]))).reshape(3, 3)
-    np.testing.assert_allclose(displayed(res)[k], J.T @ res.tau_brake[k], atol=1e-12)
+    np.testing.assert_allclose(shown[k], J.T @ res.tau_brake[k], atol=1e-12)
 
 
 def test_the_force_sensor_renders_closer_than_the_estimate_and_free_motion_has_no_gap():

@@ -14,43 +14,39 @@ estimate that sets the admissible intervals, joints released in doubt, the brake
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from estimator.dynamics import Dynamics
-from estimator.force_approx import ForceApproximation
+from estimator.force_approx import ForceApproximation, displayed_force, output_error_pct
 from estimator.kinematics import Kinematics
 from tools.runner import RunResult, scenario_params
 
 
-def best_displayable(res: RunResult) -> np.ndarray:
-    """(n, 3) the controller's output on the true state and user torque [N]."""
+def best_and_displayed(res: RunResult) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) each: the controller's output on the true state and user torque, and the force the
+    plant's brake torques displayed, Jᵀ τ_brake [N]."""
     params = scenario_params(res.scenario)
     kin = Kinematics(params)
     dyn = Dynamics(params, kin)
     ctrl = ForceApproximation(params, dt=res.scenario.dt)
-    out = np.empty_like(res.F_d)
+    best = np.empty_like(res.F_d)
+    shown = np.empty_like(res.F_d)
     for k in range(len(res.t)):
         x = tuple(res.x[k])
         J = kin.jacobian_flat(x)
         terms = dyn.terms(tuple(res.theta[k]), tuple(res.theta_dot[k]), x, J)
         tau = ctrl(terms, tuple(res.F_true[k]), tuple(res.F_d[k]), tuple(res.tau_true[k]))
-        out[k] = np.array(J).reshape(3, 3).T @ np.array(tau)
-    return out
-
-
-def displayed(res: RunResult) -> np.ndarray:
-    """(n, 3) the force the plant's brake torques displayed, Jᵀ τ_brake [N]."""
-    kin = Kinematics(scenario_params(res.scenario))
-    return np.array([np.array(kin.jacobian_flat(tuple(x))).reshape(3, 3).T @ tb
-                     for x, tb in zip(res.x, res.tau_brake, strict=True)])
+        best[k] = displayed_force(J, tau)
+        shown[k] = displayed_force(J, tuple(res.tau_brake[k]))
+    return best, shown
 
 
 def rendering_gap_pct(res: RunResult) -> float | None:
     """The module docstring's gap [%]; None for a run without a controller or any force to show."""
     if not res.controlled:
         return None
-    best = best_displayable(res)
-    scale = float(np.linalg.norm(best, axis=1).mean())
-    if not scale > 0:
-        return None
-    return 100.0 * float(np.linalg.norm(displayed(res) - best, axis=1).mean()) / scale
+    best, shown = best_and_displayed(res)
+    gap = output_error_pct(shown, best)
+    return None if math.isnan(gap) else gap
