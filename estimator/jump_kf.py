@@ -78,6 +78,15 @@ from ._jit import njit
 from .dynamics import JointTerms
 
 
+def _vec(v) -> tuple[float, float, float]:
+    """Three floats (the kernel is compiled for float tuples; an int or a numpy scalar would not do)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _mat(A) -> tuple:
+    return tuple(map(float, A))
+
+
 class JumpKFState(NamedTuple):
     z: np.ndarray  # (9,) [θ (rad), θ̇ (rad/s), d (N·m)]
     P: np.ndarray  # (9, 9)
@@ -106,9 +115,97 @@ def _doubtful(z, P, sure: float) -> tuple:
 
 
 @njit
-def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
+def _inv3(A):
+    """Inverse of a 3×3 array by its adjugate (LAPACK's call costs more than the arithmetic here)."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    k = 1.0 / (A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02)
+    out = np.empty((3, 3))
+    out[0, 0] = c00 * k
+    out[1, 0] = c01 * k
+    out[2, 0] = c02 * k
+    out[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * k
+    out[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * k
+    out[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * k
+    out[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * k
+    out[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * k
+    out[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * k
+    return out
+
+
+@njit
+def _quad3(C, v) -> float:
+    """vᵀ C⁻¹ v for a 3×3 C, by its adjugate, without temporaries."""
+    c00 = C[1, 1] * C[2, 2] - C[1, 2] * C[2, 1]
+    c01 = C[1, 2] * C[2, 0] - C[1, 0] * C[2, 2]
+    c02 = C[1, 0] * C[2, 1] - C[1, 1] * C[2, 0]
+    a = (c00 * v[0] + (C[0, 2] * C[2, 1] - C[0, 1] * C[2, 2]) * v[1]
+         + (C[0, 1] * C[1, 2] - C[0, 2] * C[1, 1]) * v[2])
+    b = (c01 * v[0] + (C[0, 0] * C[2, 2] - C[0, 2] * C[2, 0]) * v[1]
+         + (C[0, 2] * C[1, 0] - C[0, 0] * C[1, 2]) * v[2])
+    c = (c02 * v[0] + (C[0, 1] * C[2, 0] - C[0, 0] * C[2, 1]) * v[1]
+         + (C[0, 0] * C[1, 1] - C[0, 1] * C[1, 0]) * v[2])
+    return (v[0] * a + v[1] * b + v[2] * c) / (C[0, 0] * c00 + C[0, 1] * c01 + C[0, 2] * c02)
+
+
+@njit
+def _sandwich(F, P):
+    """F P Fᵀ for a sparse F (the transition: identity plus a few dt terms), symmetric."""
+    n = F.shape[0]
+    nz = np.zeros((n, n), dtype=np.int64)  # per row, the columns where F is not zero
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for m in range(n):
+            if F[i, m] != 0.0:
+                nz[i, cnt[i]] = m
+                cnt[i] += 1
+    FP = np.empty((n, n))
+    for i in range(n):
+        for k in range(n):
+            acc = 0.0
+            for c in range(cnt[i]):
+                m = nz[i, c]
+                acc += F[i, m] * P[m, k]
+            FP[i, k] = acc
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for c in range(cnt[j]):
+                m = nz[j, c]
+                acc += FP[i, m] * F[j, m]
+            out[i, j] = acc
+            out[j, i] = acc
+    return out
+
+
+@njit
+def _joseph(Pp, K, S):
+    """(I − K H) Pp (I − K H)ᵀ + K R Kᵀ with H = [I₃ 0] and S = H Pp Hᵀ + R, expanded:
+    Pp − K Pp[:3] − (K Pp[:3])ᵀ + K S Kᵀ — symmetric, no n×n temporaries."""
+    n = Pp.shape[0]
+    KS = np.empty((n, 3))
+    for i in range(n):
+        for j in range(3):
+            KS[i, j] = K[i, 0] * S[0, j] + K[i, 1] * S[1, j] + K[i, 2] * S[2, j]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            acc = Pp[i, j]
+            for m in range(3):
+                acc += -K[i, m] * Pp[m, j] - Pp[i, m] * K[j, m] + KS[i, m] * K[j, m]
+            out[i, j] = acc
+            out[j, i] = acc
+    return out
+
+
+@njit
+def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
+    Mi = _inv3(np.array(M).reshape(3, 3))
+    B = np.array(Jinv).reshape(3, 3).T.copy() if task else np.eye(3)
     tau_u = B @ z[6:9]  # the user's joint torque from the force state
     f = np.empty(3)
     var_b = np.zeros(3)
@@ -134,23 +231,33 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
             F[3 + i, 3 + j] -= dt * Mi[i, j] * cd
         if n == 12:
             F[6 + i, 9 + i] = dt
-    Qk = Q
+    Pp = _sandwich(F, P)
+    Pp += Q
     if brakes:  # the brake torque's variance acts on θ̈ like process noise over the step
-        Gm = np.zeros((n, 3))  # torque -> (θ, θ̇) over the step
+        Gm = np.zeros((6, 3))  # torque -> (θ, θ̇) over the step
         for i in range(3):
             for j in range(3):
                 Gm[i, j] = 0.5 * dt * dt * Mi[i, j]
                 Gm[3 + i, j] = dt * Mi[i, j]
-        Qk = Q + (Gm * var_b) @ Gm.T
-    Pp = F @ P @ F.T + Qk
+        for i in range(6):
+            for j in range(6):
+                acc = 0.0
+                for m in range(3):
+                    acc += Gm[i, m] * var_b[m] * Gm[j, m]
+                Pp[i, j] += acc
     S = Pp[0:3, 0:3] + R
-    Si = np.linalg.inv(S)
-    K = np.ascontiguousarray(Pp[:, 0:3]) @ Si
-    r = y - zp[0:3]
-    zn = zp + K @ r
-    IKH = np.eye(n)
-    IKH[:, 0:3] -= K
-    Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
+    Si = _inv3(S)
+    K = np.empty((n, 3))
+    for i in range(n):
+        for j in range(3):
+            K[i, j] = Pp[i, 0] * Si[0, j] + Pp[i, 1] * Si[1, j] + Pp[i, 2] * Si[2, j]
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = y[i] - zp[i]
+    zn = zp.copy()
+    for i in range(n):
+        zn[i] += K[i, 0] * r[0] + K[i, 1] * r[1] + K[i, 2] * r[2]
+    Pn = _joseph(Pp, K, S)
     # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step).
     # Explicit loops, no temporaries: L candidates × (n×n×3) products per cycle.
     Phi2 = np.zeros_like(Phi)
@@ -217,19 +324,20 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, Mi, B, Cqd, G, tau_a, cd, dt, Q, R, th
                 for m in range(3):
                     acc += rho[m, j] * SiR[m, jj]
                 C2[s, j, jj] += acc
-        ell = b2[s] @ np.linalg.solve(C2[s], b2[s])
+        ell = _quad3(C2[s], b2[s])
         if ell > best:
             best, best_s = ell, s
     jumped = False
     if best > thresh:
-        Ci = np.linalg.inv(C2[best_s])
+        Ci = _inv3(C2[best_s])
         nu = Ci @ b2[best_s]
         D = Phi2[best_s] - J2[best_s]
         zn = zn + D @ nu
         Pn = Pn + D @ Ci @ D.T
         age2[:] = -1
         jumped = True
-    return zn, Pn, Phi2, J2, b2, C2, age2, jumped
+    tau = B @ zn[6:9]
+    return zn, Pn, Phi2, J2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2])
 
 
 #: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
@@ -320,16 +428,12 @@ class JumpKF:
 
     def step(self, state: JumpKFState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[JumpKFState, mat3.Vec3]:
-        Mi = np.array(mat3.inv(terms.M)).reshape(3, 3)
-        B = np.array(terms.Jinv).reshape(3, 3).T if self.space == "task" else np.eye(3)
-        z, P, Phi, J, b, C, age, jumped = _kernel(
+        z, P, Phi, J, b, C, age, jumped, tau = _kernel(
             state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
-            np.asarray(terms.theta, dtype=float), Mi, B, np.asarray(terms.Cqd), np.asarray(terms.G),
-            np.asarray(tau_a, dtype=float), self.c_d, dt, self.Q, self.R, self.threshold,
+            _vec(terms.theta), _mat(terms.M), _mat(terms.Jinv), self.space == "task", _vec(terms.Cqd),
+            _vec(terms.G), _vec(tau_a), self.c_d, dt, self.Q, self.R, self.threshold,
             self.brakes_in_model)
-        new = JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped))
-        tau = B @ z[6:9]
-        return new, (float(tau[0]), float(tau[1]), float(tau[2]))
+        return JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped)), tau
 
     def held(self, state: JumpKFState, tau_a: mat3.Vec3) -> tuple[bool, bool, bool] | None:
         """Joints to treat as held still by their brake (``jkf_brake`` only, else None): where this
