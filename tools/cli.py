@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "sim": "firmware_sim.cli_sim",
     "daemon": "tools.cli_daemon",
     "demo": "tools.demo",
+    "known-edges": "tools.known_edges",
 }
 
 

@@ -1,0 +1,52 @@
+"""tools/known_edges.py: jkf told the edge times — the same filter until the change is visible,
+then better than jkf, never better than the indistinguishability bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator.jump_kf import JumpKF
+from estimator.scenario import paper_scenarios
+from estimator.sensing import Sensing
+from tools.edge_bound import edge_bound
+from tools.known_edges import KnownEdgeJKF, edge_samples, known_edge_run, mean_direction_error
+from tools.runner import run_scenario, scenario_params
+
+
+@pytest.fixture(scope="module")
+def s1_runs():
+    scn = paper_scenarios()[1]
+    sensing = Sensing("encoder_kalman", 14)
+    params = scenario_params(scn)
+    blind = JumpKF.steady(params.c_d, 14, scn.dt)
+    blind.threshold = float("inf")  # the same filter, detecting nothing, told nothing
+    return (scn, run_scenario(scn, "jkf", sensing=sensing), known_edge_run(scn, sensing),
+            run_scenario(scn, "jkf", observer=blind, sensing=sensing))
+
+
+def test_it_is_told_nothing_before_the_change_is_visible(s1_runs) -> None:
+    scn, _, told, blind = s1_runs
+    first = edge_samples(scn)[0]
+    assert np.array_equal(told.F_hat[:first + 1], blind.F_hat[:first + 1])
+    assert not np.allclose(told.F_hat[first + 1], blind.F_hat[first + 1])
+
+
+def test_knowing_the_edges_beats_jkf_but_not_the_bound(s1_runs) -> None:
+    _, jkf, told, _ = s1_runs
+    known = mean_direction_error(told)
+    assert known < 0.85 * mean_direction_error(jkf)
+    assert known > edge_bound(told)["mean_direction_error_deg"]
+
+
+def test_window_is_checked() -> None:
+    with pytest.raises(ValueError, match="window"):
+        KnownEdgeJKF(1e-3, 14, 1e-3, [100], window=0)
+
+
+@pytest.mark.parametrize("arg, said", [("3,x", "comma-separated"), ("42", "no built-in scenario 42")])
+def test_bad_scenarios_are_named(arg: str, said: str) -> None:
+    from tools.cli import main
+
+    with pytest.raises(SystemExit, match=said):
+        main(["known-edges", "--scenarios", arg])
