@@ -10,7 +10,7 @@ from estimator.jump_kf import JumpKF
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
 from tools.edge_bound import edge_bound
-from tools.known_edges import KnownEdgeJKF, edge_samples, known_edge_run, mean_direction_error
+from tools.known_edges import KnownEdgeJKF, edge_samples, known_edge_run, means
 from tools.runner import run_scenario, scenario_params
 
 
@@ -34,8 +34,8 @@ def test_it_is_told_nothing_before_the_change_is_visible(s1_runs) -> None:
 
 def test_knowing_the_edges_beats_jkf_but_not_the_bound(s1_runs) -> None:
     _, jkf, told, _ = s1_runs
-    known = mean_direction_error(told)
-    assert known < 0.85 * mean_direction_error(jkf)
+    known = means(told)[0]
+    assert known < 0.85 * means(jkf)[0]
     assert known > edge_bound(told)["mean_direction_error_deg"]
 
 

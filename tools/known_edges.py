@@ -10,7 +10,9 @@ the maximum-likelihood correction ν̂ = C⁻¹b on all samples since — and co
 samples after the edge. It knows when, not how much.
 
 It is not causal (it is given the schedule of the user's input), so no estimator that has to
-detect the edges with this filter's model reaches its mean direction error. On the samples where
+detect the edges with this filter's model reaches its mean direction error. Its first corrections
+come from one or two samples, so they are large and noisy: a direction nearer random than the
+old force's (which flatters the mean direction error) and a worse magnitude error than jkf's. On the samples where
 the new force is not yet visible it reports the old one, as every estimator must
 (tools/edge_bound.py counts those samples: its bound is below this).
 """
@@ -24,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from estimator.jump_kf import STEADY_SCALE, JumpKF, JumpKFState
-from estimator.metrics import direction_error_deg, valid_mask
+from estimator.metrics import direction_error_deg, table3
 from estimator.scenario import Scenario, paper_scenarios
 from estimator.sensing import Sensing
 from tools.runner import RunResult, run_scenario, scenario_params
@@ -84,10 +86,10 @@ def known_edge_run(scn: Scenario, sensing: Sensing, compensated: bool = False,
     return run_scenario(scn, "jkf", params=params, observer=obs, sensing=sensing, compensated=compensated)
 
 
-def mean_direction_error(res: RunResult) -> float:
-    """The report's mean direction error (every valid sample)."""
-    keep = valid_mask(res.t, res.F_true)
-    return float(direction_error_deg(res.F_true[keep], res.F_hat[keep]).mean())
+def means(res: RunResult) -> tuple[float, float]:
+    """The report's mean direction error [deg] and mean magnitude error [%] (every valid sample)."""
+    t = table3(res.t, res.F_true, res.F_hat)
+    return t["mean_direction_error_deg"], t["mean_magnitude_error_pct"]
 
 
 def after_edge_profile(res: RunResult, n: int = 8) -> list[float]:
@@ -101,10 +103,13 @@ def compare(scn: Scenario, bits: int, compensated: bool, window: int = WINDOW) -
     sensing = Sensing("encoder_kalman", bits)
     base = run_scenario(scn, "jkf", sensing=sensing, compensated=compensated)
     told = known_edge_run(scn, sensing, compensated, window)
-    paper = scn.paper.mean_direction_error_deg if scn.paper is not None else None
+    p = scn.paper
+    (jd, jm), (kd, km) = means(base), means(told)
     return {"scenario": scn.id, "encoder_bits": bits, "compensated": compensated, "window": window,
-            "jkf_deg": mean_direction_error(base), "known_edges_deg": mean_direction_error(told),
-            "paper_deg": paper, "jkf_after_edge_deg": after_edge_profile(base),
+            "jkf_deg": jd, "jkf_pct": jm, "known_edges_deg": kd, "known_edges_pct": km,
+            "paper_deg": None if p is None else p.mean_direction_error_deg,
+            "paper_pct": None if p is None else p.mean_magnitude_error_pct,
+            "jkf_after_edge_deg": after_edge_profile(base),
             "known_edges_after_edge_deg": after_edge_profile(told)}
 
 
@@ -139,8 +144,10 @@ def run(args) -> int:
             r = compare(scn, args.encoder_bits, comp, args.window)
             rows.append(r)
             tag = " compensated" if comp else ""
-            print(f"S{i}{tag} {args.encoder_bits} bit: jkf {r['jkf_deg']:.2f}°, told the edges "
-                  f"{r['known_edges_deg']:.2f}°, paper {r['paper_deg']}°; after each edge "
+            print(f"S{i}{tag} {args.encoder_bits} bit (dir ° / mag %): jkf {r['jkf_deg']:.2f} / "
+                  f"{r['jkf_pct']:.2f}, told the edges {r['known_edges_deg']:.2f} / "
+                  f"{r['known_edges_pct']:.2f}, "
+                  f"paper {r['paper_deg']} / {r['paper_pct']}; direction after each edge "
                   f"{r['known_edges_after_edge_deg']} (jkf {r['jkf_after_edge_deg']})", flush=True)
     if args.json:
         with open(args.json, "w") as f:
