@@ -50,3 +50,27 @@ def test_bad_scenarios_are_named(arg: str, said: str) -> None:
 
     with pytest.raises(SystemExit, match=said):
         main(["known-edges", "--scenarios", arg])
+
+
+def test_the_first_informative_sample_is_the_one_after_the_edge() -> None:
+    """Against the plant itself: the angles at an edge's sample are those of the world without the
+    edge, the next sample's are not (so reporting from the sample after the edge uses no future)."""
+    from firmware_sim.operator import Operator
+    from firmware_sim.plant import Plant
+    from tools.edge_bound import _frozen
+
+    scn = paper_scenarios()[1]
+    params = scenario_params(scn)
+    e = edge_samples(scn)[0]
+    rest = scn.hand.rest or scn.start
+    real = Operator(scn.force, scn.hand.stiffness, scn.hand.damping, rest)
+    twin = Operator(_frozen(scn.force, (e - 0.5) * scn.dt), scn.hand.stiffness, scn.hand.damping, rest)
+    a, b = Plant(params, scn.start, substeps=scn.plant_substeps), Plant(params, scn.start,
+                                                                         substeps=scn.plant_substeps)
+    for _ in range(e):
+        a.step(scn.dt, real)
+        b.step(scn.dt, twin)
+    assert a.joint_state()[0] == b.joint_state()[0]  # sample e: the edge is in no angle yet
+    a.step(scn.dt, real)
+    b.step(scn.dt, twin)
+    assert a.joint_state()[0] != b.joint_state()[0]  # sample e + 1: it is

@@ -2,19 +2,20 @@
 
 jkf (estimator/jump_kf.py) finds a square-wave edge with its GLR test about 3 samples after it, and
 for those samples it reports the old force, at 180° from the new one on a reversal. This tool
-measures what is left without that detection cost. :class:`KnownEdgeJKF` is jkf with its GLR
-threshold off, given the sample of every edge of the scenario's force profile. From the first
-sample that carries information about the change (the one after the edge: the new force acts over
-the interval that ends there) it reports its own GLR candidate for exactly that change time —
-the maximum-likelihood correction ν̂ = C⁻¹b on all samples since — and commits it ``window``
-samples after the edge. It knows when, not how much.
+measures what is left without that detection cost. :class:`KnownEdgeJKF` is jkf given the sample
+of every edge of the scenario's force profile. From the first sample that carries information
+about the change (the one after the edge: the new force acts over the interval that ends there)
+it reports its own GLR candidate for exactly that change time — the maximum-likelihood correction
+ν̂ = C⁻¹b on all samples since — and commits it ``window`` samples after the edge; its own
+detector is off during those samples and on everywhere else. It knows when, not how much.
 
-It is not causal (it is given the schedule of the user's input), so no estimator that has to
-detect the edges with this filter's model reaches its mean direction error. Its first corrections
-come from one or two samples, so they are large and noisy: a direction nearer random than the
-old force's (which flatters the mean direction error) and a worse magnitude error than jkf's. On the samples where
-the new force is not yet visible it reports the old one, as every estimator must
-(tools/edge_bound.py counts those samples: its bound is below this).
+It is not causal (it is given the schedule of the user's input), but it is not a bound either: a
+filter with a better model of the quantised counts could extract more from the same samples
+(tools/edge_bound.py gives the bound: the samples whose counts are those of the world without the
+edge). What it shows is what detection costs this filter, and what is left when detection is
+free. Its first corrections come from one or two samples, so they are large and noisy: a
+direction nearer random than the old force's (which flatters the mean direction error) and a
+worse magnitude error than jkf's. The result depends on ``window`` a little; compare several.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class KnownEdgeJKF(JumpKF):
     def __init__(self, c_d: float, bits: int, dt: float, edge_samples: Sequence[int],
                  window: int = WINDOW) -> None:
         super().__init__(c_d, dt, bits, tau_u=STEADY_SCALE, order=1, space="task")  # jkf's rule
-        self.threshold = float("inf")  # no detection: the edges are given
+        self._detect = self.threshold  # jkf's own detector, off while an edge is being told
         self.edges = sorted(int(k) for k in edge_samples)
         if window < 1 or window >= self.window:
             raise ValueError(f"window must be in 1..{self.window - 1} (the GLR bank's length), got {window}")
@@ -55,6 +56,9 @@ class KnownEdgeJKF(JumpKF):
 
     def step(self, state: JumpKFState, terms, tau_a, dt: float) -> tuple[JumpKFState, tuple]:
         self._k += 1
+        k = self._k
+        told = any(e + 1 <= k <= e + self.commit for e in self.edges)
+        self.threshold = float("inf") if told else self._detect
         new, tau = super().step(state, terms, tau_a, dt)
         for e in self.edges:
             age = self._k - (e + 1)  # the candidate started at the first informative sample
