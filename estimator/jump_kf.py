@@ -115,38 +115,30 @@ def _doubtful(z, P, sure: float) -> tuple:
 
 
 @njit
+def _t9(A) -> tuple:
+    """A 3×3 array as mat3's flat row-major tuple."""
+    return (A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
+
+
+@njit
 def _inv3(A):
-    """Inverse of a 3×3 array by its adjugate (LAPACK's call costs more than the arithmetic here)."""
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    k = 1.0 / (A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02)
-    out = np.empty((3, 3))
-    out[0, 0] = c00 * k
-    out[1, 0] = c01 * k
-    out[2, 0] = c02 * k
-    out[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * k
-    out[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * k
-    out[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * k
-    out[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * k
-    out[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * k
-    out[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * k
-    return out
+    """Inverse of a 3×3 array by mat3's adjugate (a LAPACK call costs more than the arithmetic)."""
+    return np.array(mat3.inv(_t9(A))).reshape(3, 3)
 
 
 @njit
 def _quad3(C, v) -> float:
-    """vᵀ C⁻¹ v for a 3×3 C, by its adjugate, without temporaries."""
-    c00 = C[1, 1] * C[2, 2] - C[1, 2] * C[2, 1]
-    c01 = C[1, 2] * C[2, 0] - C[1, 0] * C[2, 2]
-    c02 = C[1, 0] * C[2, 1] - C[1, 1] * C[2, 0]
-    a = (c00 * v[0] + (C[0, 2] * C[2, 1] - C[0, 1] * C[2, 2]) * v[1]
-         + (C[0, 1] * C[1, 2] - C[0, 2] * C[1, 1]) * v[2])
-    b = (c01 * v[0] + (C[0, 0] * C[2, 2] - C[0, 2] * C[2, 0]) * v[1]
-         + (C[0, 2] * C[1, 0] - C[0, 0] * C[1, 2]) * v[2])
-    c = (c02 * v[0] + (C[0, 1] * C[2, 0] - C[0, 0] * C[2, 1]) * v[1]
-         + (C[0, 0] * C[1, 1] - C[0, 1] * C[1, 0]) * v[2])
-    return (v[0] * a + v[1] * b + v[2] * c) / (C[0, 0] * c00 + C[0, 1] * c01 + C[0, 2] * c02)
+    """vᵀ C⁻¹ v for a 3×3 C, without array temporaries."""
+    w = (v[0], v[1], v[2])
+    return mat3.dot(w, mat3.matvec(mat3.inv(_t9(C)), w))
+
+
+@njit
+def _correct(z, P, Phi, Jm, b, C, s):
+    """The GLR correction of candidate ``s``: ν̂ = C⁻¹b, z + (Φ − J) ν̂, P + (Φ − J) C⁻¹ (Φ − J)ᵀ."""
+    Ci = _inv3(C[s])
+    D = Phi[s] - Jm[s]
+    return z + D @ (Ci @ b[s]), P + D @ Ci @ D.T
 
 
 @njit
@@ -204,7 +196,7 @@ def _joseph(Pp, K, S):
 def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
-    Mi = _inv3(np.array(M).reshape(3, 3))
+    Mi = np.array(mat3.inv(M)).reshape(3, 3)
     B = np.array(Jinv).reshape(3, 3).T.copy() if task else np.eye(3)
     tau_u = B @ z[6:9]  # the user's joint torque from the force state
     f = np.empty(3)
@@ -329,11 +321,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             best, best_s = ell, s
     jumped = False
     if best > thresh:
-        Ci = _inv3(C2[best_s])
-        nu = Ci @ b2[best_s]
-        D = Phi2[best_s] - J2[best_s]
-        zn = zn + D @ nu
-        Pn = Pn + D @ Ci @ D.T
+        zn, Pn = _correct(zn, Pn, Phi2, J2, b2, C2, best_s)
         age2[:] = -1
         jumped = True
     tau = B @ zn[6:9]
@@ -366,6 +354,7 @@ class JumpKF:
         if space not in ("task", "joint"):
             raise ValueError(f"JumpKF: space must be 'task' or 'joint', got {space!r}")
         self.space = space
+        self._task = space == "task"  # the kernel's flag, looked up once
         if not (dt > 0 and bits > 0 and f_u > 0 and tau_u > 0 and a_m >= 0 and 0 < alpha < 1
                 and window >= 1 and order in (1, 2)):
             raise ValueError("JumpKF: dt, bits, f_u, tau_u must be > 0, a_m ≥ 0, 0 < alpha < 1, "
@@ -430,7 +419,7 @@ class JumpKF:
              ) -> tuple[JumpKFState, mat3.Vec3]:
         z, P, Phi, J, b, C, age, jumped, tau = _kernel(
             state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
-            _vec(terms.theta), _mat(terms.M), _mat(terms.Jinv), self.space == "task", _vec(terms.Cqd),
+            _vec(terms.theta), _mat(terms.M), _mat(terms.Jinv), self._task, _vec(terms.Cqd),
             _vec(terms.G), _vec(tau_a), self.c_d, dt, self.Q, self.R, self.threshold,
             self.brakes_in_model)
         return JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped)), tau

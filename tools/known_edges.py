@@ -26,7 +26,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from estimator.jump_kf import STEADY_SCALE, JumpKF, JumpKFState
+from estimator import mat3
+from estimator.jump_kf import STEADY_SCALE, JumpKF, JumpKFState, _correct
 from estimator.metrics import direction_error_deg, table3
 from estimator.scenario import Scenario, paper_scenarios
 from estimator.sensing import Sensing
@@ -67,15 +68,10 @@ class KnownEdgeJKF(JumpKF):
             hit = np.flatnonzero(new.age == age)
             if hit.size == 0:
                 continue
-            s = int(hit[0])
-            Ci = np.linalg.inv(new.C[s])
-            D = new.Phi[s] - new.J[s]
-            z = new.z + D @ (Ci @ new.b[s])
-            t = np.array(terms.Jinv).reshape(3, 3).T @ z[6:9]
-            tau = (float(t[0]), float(t[1]), float(t[2]))
+            z, P = _correct(new.z, new.P, new.Phi, new.J, new.b, new.C, int(hit[0]))
+            tau = mat3.matTvec(terms.Jinv, (float(z[6]), float(z[7]), float(z[8])))  # J⁻ᵀ F
             if age == self.commit - 1:
-                new = JumpKFState(z, new.P + D @ Ci @ D.T, new.Phi, new.J, new.b, new.C,
-                                  -np.ones_like(new.age), new.jumps + 1)
+                new = JumpKFState(z, P, new.Phi, new.J, new.b, new.C, -np.ones_like(new.age), new.jumps + 1)
         return new, tau
 
 
