@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -71,6 +72,11 @@ def test_bench_loop_writes_the_issue_schema(tmp_path):
     # the emulator's own release lateness, from its last status line (counts, not timing)
     late = doc["emulator_late_over_100us"]
     assert isinstance(late, int) and 0 <= doc["emulator_late_over_500us"] <= late
+    # the other threads on the CPUs meanwhile: never this process (the daemon's) itself
+    other = doc["other_threads"]
+    if other is not None:  # None only without /proc schedstat
+        assert all(t["pid"] != os.getpid() for t in other["threads"])
+        assert other["cpu_ms_total"] >= sum(t["cpu_ms"] for t in other["threads"]) - 0.1
 
 
 def test_bench_loop_takes_the_emulators_last_status_line():

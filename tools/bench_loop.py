@@ -17,7 +17,9 @@ stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself miss
 Then ``--floor`` seconds of the two-process chain floor (``chain_probe``: a do-nothing sender
 process busy-waiting to 1 kHz deadlines, this process busy-polling the socket on the daemon's CPU)
 go into ``"chain_floor"``: the least period jitter a host can see from a device in another
-process right now (``"chain_floor_meets_jitter_target"``).
+process right now (``"chain_floor_meets_jitter_target"``). ``"other_threads"`` names the threads
+outside the bench's own processes that took the most CPU during the daemon's run
+(tools/cpu_census.py): on 2 vCPUs with both processes spinning, each of their wake-ups preempts one.
 The jitter is what the daemon sees: the emulator's
 wall-clock lateness plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
@@ -39,6 +41,7 @@ import sys
 import time
 from pathlib import Path
 
+from tools import cpu_census
 from tools.children import stop_child
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -199,7 +202,11 @@ def run(args: argparse.Namespace) -> dict:
         else:
             raise RuntimeError("the emulator exited before running")
         _say(f"bench loop: daemon against the emulator ({args.duration:g} s)")
+        ours = [os.getpid(), sim.pid, *([hub.pid] if hub is not None else []),
+                *(r.proc.pid for r in recorders if r.proc is not None)]
+        census0, t_census = cpu_census.snapshot(), time.monotonic()
         summary = daemon.run(duration=args.duration)
+        other_threads = cpu_census.others(census0, cpu_census.snapshot(), time.monotonic() - t_census, ours)
     finally:
         sim_out = stop_child(sim) if sim is not None else ""
         if hub is not None:
@@ -227,6 +234,7 @@ def run(args: argparse.Namespace) -> dict:
         "targets": dict(TARGETS),
         "machine_floor": floor,
         "chain_floor": chain,
+        "other_threads": other_threads,
     }
     out["targets_met"] = _meets(out)
     if floor is not None:
