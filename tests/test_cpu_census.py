@@ -1,4 +1,4 @@
-"""tools/cpu_census.py: other threads' CPU time and wake-ups, checked against the threads' own clocks."""
+"""tools/cpu_census.py: other threads' CPU time and runs, checked against the threads' own clocks."""
 
 from __future__ import annotations
 
@@ -22,9 +22,9 @@ _CHILD = textwrap.dedent("""
     def work():
         for _ in range(25):
             time.sleep(0.01)
-            t = time.thread_time()
-            while time.thread_time() - t < 0.004:
-                pass
+            spins, end = 0, time.thread_time() + 0.004
+            while time.thread_time() < end:  # burn CPU (the thread's own clock says how much)
+                spins += 1
         print(threading.get_native_id(), time.thread_time(), flush=True)
         sys.stdin.read()  # stay alive (listed in /proc) until the parent has taken its snapshot
     th = threading.Thread(target=work)
@@ -50,15 +50,15 @@ def test_a_waking_thread_is_counted_with_its_own_cpu_time_and_wakeups():
     assert row["pid"] == child.pid
     assert row["cpu_ms"] == pytest.approx(cpu * 1e3, rel=0.05, abs=1.0)
     assert 90 <= row["cpu_ms"] <= 500  # 25 × 4 ms of burning
-    assert row["wakeups_per_s"] >= 25  # each sleep ends in a new slice on a CPU
+    assert row["runs_per_s"] >= 25  # each sleep ends in a new run on a CPU
     assert got["cpu_ms_total"] >= row["cpu_ms"]
 
 
 def test_excluded_processes_are_left_out_and_rows_are_sorted():
     before = cpu_census.snapshot()
-    t = time.thread_time()
-    while time.thread_time() - t < 0.05:  # this process burns 50 ms
-        pass
+    spins, end = 0, time.thread_time() + 0.05
+    while time.thread_time() < end:  # this process burns 50 ms
+        spins += 1
     after = cpu_census.snapshot()
     mine = cpu_census.others(before, after, 1.0, top=10_000)
     assert mine is not None and any(r["pid"] == os.getpid() and r["cpu_ms"] >= 45 for r in mine["threads"])

@@ -1,4 +1,4 @@
-"""Who else ran on the CPUs: every other thread's CPU time and wake-ups over a stretch of time.
+"""Who else ran on the CPUs: every other thread's CPU time and runs over a stretch of time.
 
 A 1 kHz loop on a small machine is delayed by whatever else the kernel runs on its CPU: a kernel
 thread, a monitoring agent, another process. ``snapshot()`` reads each thread's scheduler counters
@@ -6,7 +6,7 @@ thread, a monitoring agent, another process. ``snapshot()`` reads each thread's 
 ``others(before, after, ...)`` turns two snapshots into the threads that took the most CPU in
 between, leaving out the processes being measured. ``haptics bench loop`` reports it for the
 daemon's run as ``"other_threads"``, so a missed target can be traced to a named thread: on the
-2-vCPU development VM, a kernel memory-monitoring thread that runs about 1.5 ms every 512 ms, for one.
+2-vCPU development VM, a kernel memory-monitoring thread that runs about 1.7 ms every 512 ms, for one.
 Linux only: elsewhere (or without schedstat) ``snapshot()`` returns None.
 """
 
@@ -56,8 +56,9 @@ def others(before: dict[int, ThreadStat] | None, after: dict[int, ThreadStat] | 
            duration: float, exclude_pids: Iterable[int] = (), top: int = 8) -> dict | None:
     """The ``top`` threads by CPU time between two snapshots, outside ``exclude_pids``.
 
-    ``{"cpu_ms_total": ..., "threads": [{"comm", "pid", "tid", "cpu_ms", "wakeups_per_s",
-    "mean_run_us"}, ...]}``; a thread born in between counts from zero."""
+    ``{"cpu_ms_total": ..., "threads": [{"comm", "pid", "tid", "cpu_ms", "runs_per_s",
+    "mean_run_us"}, ...]}``: ``runs_per_s`` counts each time the thread was put on a CPU (a wake-up
+    or a return after being preempted); a thread born in between counts from zero."""
     if before is None or after is None or not duration > 0:
         return None
     skip = set(exclude_pids)
@@ -77,6 +78,6 @@ def others(before: dict[int, ThreadStat] | None, after: dict[int, ThreadStat] | 
     return {
         "cpu_ms_total": round(total / 1e6, 2),
         "threads": [{"comm": a.comm, "pid": a.pid, "tid": a.tid, "cpu_ms": round(run / 1e6, 2),
-                     "wakeups_per_s": round(n / duration, 1), "mean_run_us": round(run / max(n, 1) / 1e3, 1)}
+                     "runs_per_s": round(n / duration, 1), "mean_run_us": round(run / max(n, 1) / 1e3, 1)}
                     for run, n, a in rows[:top]],
     }
