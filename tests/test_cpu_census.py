@@ -72,3 +72,19 @@ def test_no_counters_gives_none(tmp_path):
     assert cpu_census.snapshot(str(tmp_path / "missing")) is None
     assert cpu_census.snapshot(str(tmp_path)) is None  # a /proc with no processes in it
     assert cpu_census.others(None, {}, 1.0) is None
+
+
+def test_steal_share_per_cpu_from_proc_stat(tmp_path) -> None:
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  10 0 10 100 0 0 0 4 0 0\ncpu0 5 0 5 50 0 0 0 2 0 0\ncpu1 5 0 5 50 0 0 0 2 0 0\n")
+    before = cpu_census.cpu_ticks(str(tmp_path))
+    assert set(before) == {"cpu0", "cpu1"}  # the all-CPU line is not a CPU
+    # 200 ticks pass on each CPU: cpu0 loses 10 of them to the hypervisor, cpu1 none
+    stat.write_text("cpu  0\ncpu0 95 0 5 150 0 0 0 12 0 0\ncpu1 55 0 55 150 0 0 0 2 0 0\n")
+    assert cpu_census.steal_pct(before, cpu_census.cpu_ticks(str(tmp_path))) == {"cpu0": 5.0, "cpu1": 0.0}
+    assert cpu_census.cpu_ticks(str(tmp_path / "none")) is None
+    assert cpu_census.steal_pct(None, before) is None
+    real = cpu_census.cpu_ticks()
+    assert real is not None and len(real) >= len(os.sched_getaffinity(0))  # every CPU we may run on
+    time.sleep(0.05)
+    assert all(0.0 <= v <= 100.0 for v in cpu_census.steal_pct(real, cpu_census.cpu_ticks()).values())

@@ -81,3 +81,34 @@ def others(before: dict[int, ThreadStat] | None, after: dict[int, ThreadStat] | 
                      "runs_per_s": round(n / duration, 1), "mean_run_us": round(run / max(n, 1) / 1e3, 1)}
                     for run, n, a in rows[:top]],
     }
+
+
+def cpu_ticks(proc: str = "/proc") -> dict[str, list[int]] | None:
+    """Each CPU's time counters from ``/proc/stat`` (user nice system idle iowait irq softirq steal
+    ...) in clock ticks, by CPU name ("cpu0", ...); None where there is no such file."""
+    try:
+        with open(f"{proc}/stat") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return None
+    out = {}
+    for line in lines:
+        name, _, rest = line.partition(" ")
+        if name.startswith("cpu") and name[3:].isdigit():
+            out[name] = [int(v) for v in rest.split()]
+    return out or None
+
+
+def steal_pct(before: dict[str, list[int]] | None, after: dict[str, list[int]] | None) -> dict | None:
+    """The share of each CPU's time the hypervisor gave to someone else (``steal``, the 8th
+    counter) between two :func:`cpu_ticks`: time our vCPU was runnable and no program on it ran."""
+    if before is None or after is None:
+        return None
+    out = {}
+    for cpu, a in after.items():
+        b = before.get(cpu)
+        if b is None or len(a) < 8 or len(b) < 8:
+            continue
+        total = sum(a[:8]) - sum(b[:8])  # guest time is already inside user/nice
+        out[cpu] = round(100.0 * (a[7] - b[7]) / total, 2) if total > 0 else 0.0
+    return out or None
