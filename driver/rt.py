@@ -68,13 +68,7 @@ def apply(priority: int | None = None, cpu: int | None = None, freeze: bool = Tr
             st.warnings.append(f"CPU affinity {cpu} refused ({err}); running on any CPU")
     if priority:
         try:
-            lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
-            if not lo <= priority <= hi:
-                raise ValueError(f"priority must be {lo}..{hi}")
-            old_policy = os.sched_getscheduler(0)
-            old_prio = os.sched_getparam(0).sched_priority
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-            st.policy, st.fifo = (old_policy, old_prio), True
+            st.policy, st.fifo = set_fifo(priority), True
         except (OSError, ValueError, AttributeError) as err:
             st.warnings.append(f"SCHED_FIFO priority {priority} refused ({err}); running at normal priority")
     for w in st.warnings:
@@ -85,6 +79,26 @@ def apply(priority: int | None = None, cpu: int | None = None, freeze: bool = Tr
         st.froze = True
     gc.disable()
     return st
+
+
+def set_fifo(priority: int) -> tuple[int, int]:
+    """SCHED_FIFO ``priority`` for the calling thread; the old (policy, priority); raises if refused."""
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        raise ValueError(f"priority must be {lo}..{hi}")
+    old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    return old
+
+
+def fifo_refusal(priority: int) -> str | None:
+    """Why this thread may not run at SCHED_FIFO ``priority`` (None: it may); tried, then undone."""
+    try:
+        old = set_fifo(priority)
+    except (OSError, ValueError, AttributeError) as err:
+        return str(err)
+    os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
+    return None
 
 
 def idle_collect(threshold: int = GC_IDLE_THRESHOLD) -> bool:

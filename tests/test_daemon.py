@@ -182,6 +182,20 @@ def test_rt_requests_that_are_refused_fall_back_with_warnings(monkeypatch) -> No
     assert gc.isenabled() == was and sys.getswitchinterval() == switch
 
 
+def test_fifo_refusal_names_the_refusal_and_leaves_the_thread_as_it_was(monkeypatch) -> None:
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    assert "priority must be" in rt.fifo_refusal(100)  # outside 1..99: refused before asking
+    answer = rt.fifo_refusal(10)  # None where permitted (root, CAP_SYS_NICE), else the kernel's word
+    assert answer is None or "not permitted" in answer.lower()
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before  # undone
+
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert "Operation not permitted" in rt.fifo_refusal(10)
+
+
 def test_idle_collect_runs_only_past_the_threshold() -> None:
     gc.collect()
     assert not rt.idle_collect(threshold=10**9)

@@ -69,14 +69,49 @@ def test_bench_loop_writes_the_issue_schema(tmp_path):
     assert 700 <= doc["cycles"] + doc["missed_frames"] <= 1600  # ~1.5 s at 1 kHz
     assert doc["machine_floor"]["cycles"] > 100 and doc["chain_floor"]["cycles"] > 100
     assert isinstance(doc["targets_met"], bool) and isinstance(doc["chain_floor_meets_jitter_target"], bool)
+    # where the two processes ran, and that the daemon's loop got what the placement asked for
+    assert doc["placement"] in ("shared", "apart") and doc["chain_floor"]["placement"] == doc["placement"]
+    if doc["placement"] == "shared":  # chosen only where SCHED_FIFO is permitted: the loop has it
+        assert doc["rt"]["fifo"] and doc["rt_priority"] > 0 and doc["spin_s"] == 0.0
+    else:  # the default fell back, and says why
+        assert doc["placement_note"].startswith("placement apart, not shared")
     # the emulator's own release lateness, from its last status line (counts, not timing)
     late = doc["emulator_late_over_100us"]
     assert isinstance(late, int) and 0 <= doc["emulator_late_over_500us"] <= late
+    # the hypervisor's share of each CPU meanwhile (None only without /proc/stat)
+    assert doc["steal_pct"] is None or all(0.0 <= v <= 100.0 for v in doc["steal_pct"].values())
     # the other threads on the CPUs meanwhile: never this process (the daemon's) itself
     other = doc["other_threads"]
     if other is not None:  # None only without /proc schedstat
         assert all(t["pid"] != os.getpid() for t in other["threads"])
         assert other["cpu_ms_total"] >= sum(t["cpu_ms"] for t in other["threads"]) - 0.1
+
+
+def test_bench_loop_placement_defaults_fall_back_loudly_and_explicit_requests_fail(monkeypatch):
+    import argparse
+
+    import pytest
+
+    from driver import rt
+    from tools.bench_loop import APART, SHARED, add_run_args, resolve_placement
+
+    p = argparse.ArgumentParser()
+    add_run_args(p)
+    monkeypatch.setattr(rt, "fifo_refusal", lambda prio: None)  # permitted
+    assert resolve_placement(p.parse_args([]), 1) == ("shared", SHARED, None)
+    placement, chosen, _ = resolve_placement(p.parse_args(["--spin", "0.0002"]), 1)
+    assert placement == "shared" and chosen == {**SHARED, "spin": 0.0002}  # the user's value wins
+    placement, chosen, note = resolve_placement(p.parse_args([]), None)  # nothing pinned
+    assert (placement, chosen) == ("apart", APART) and "no CPU to share" in note
+    assert resolve_placement(p.parse_args(["--placement", "apart"]), 1) == ("apart", APART, None)
+
+    monkeypatch.setattr(rt, "fifo_refusal", lambda prio: "Operation not permitted")
+    placement, chosen, note = resolve_placement(p.parse_args([]), 1)
+    assert (placement, chosen) == ("apart", APART) and "Operation not permitted" in note
+    with pytest.raises(SystemExit, match="--placement shared: Operation not permitted"):
+        resolve_placement(p.parse_args(["--placement", "shared"]), 1)
+    # without FIFO asked for, nothing is refused: shared at normal priority (the bench warns)
+    assert resolve_placement(p.parse_args(["--rt-priority", "0"]), 1)[0] == "shared"
 
 
 def test_bench_loop_takes_the_emulators_last_status_line():

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
 
+from driver import rt
 from driver.timing import LoopTiming, format_table, hist_percentile, status_line
 
 
@@ -91,3 +93,16 @@ def test_chain_floor_probe_receives_a_1khz_sender_in_another_process():
     assert 200 <= out["cycles"] + out["missed_frames"] <= 401
     j = out["period_jitter_us"]
     assert 0.0 <= j["p50"] <= j["p99"] <= j["max"] + 1.0
+
+
+def test_chain_floor_probe_shared_runs_the_sender_on_the_receivers_cpu():
+    from tools.machine_floor import chain_probe
+
+    cpu = max(os.sched_getaffinity(0))
+    before = os.sched_getaffinity(0), os.sched_getscheduler(0)
+    out = chain_probe(0.4, cpu, shared=True, rt_priority=10)
+    assert out["placement"] == "shared"
+    # the receiver blocks, so a sender spinning on the same CPU still gets every line through
+    assert 200 <= out["cycles"] + out["missed_frames"] <= 401
+    assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before  # put back as it was
+    assert out["fifo"] == (rt.fifo_refusal(10) is None)

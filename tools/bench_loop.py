@@ -15,19 +15,24 @@ Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 10
 stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself misses a target
 (``"machine_floor_meets_targets": false``), no program on this machine can meet it at that time.
 Then ``--floor`` seconds of the two-process chain floor (``chain_probe``: a do-nothing sender
-process busy-waiting to 1 kHz deadlines, this process busy-polling the socket on the daemon's CPU)
-go into ``"chain_floor"``: the least period jitter a host can see from a device in another
-process right now (``"chain_floor_meets_jitter_target"``). ``"other_threads"`` names the threads
-outside the bench's own processes that took the most CPU during the daemon's run
-(tools/cpu_census.py): on 2 vCPUs with both processes spinning, each of their wake-ups preempts one.
-The jitter is what the daemon sees: the emulator's
-wall-clock lateness plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
+process busy-waiting to 1 kHz deadlines, this process receiving on the daemon's CPU, placed as
+the daemon and the emulator are) go into ``"chain_floor"``: the least period jitter a host can see
+from a device in another process right now (``"chain_floor_meets_jitter_target"``).
+``"steal_pct"`` is each CPU's share of time the hypervisor took away meanwhile (``/proc/stat``).
+``"other_threads"`` names the threads outside the bench's own processes that took the most CPU
+during the daemon's run (tools/cpu_census.py): placed apart on 2 vCPUs, each of their wake-ups
+preempts one of ours. The jitter is what the daemon sees: the emulator's wall-clock lateness
+plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
 
-Defaults (each measured to help here, 2 vCPUs): the daemon's loop pinned to the last CPU and the
-emulator kept off it; both poll instead of blocking before their deadlines (``--spin``,
-``--sim-spin``: a blocked process on this VM wakes up to ~0.4 ms late about 1 % of the time);
-normal priority (SCHED_FIFO made both worse: a FIFO spinner starves the kernel's own work).
+Placement (``--placement``; each measured here, 2 vCPUs, README "bench loop"). **shared**
+(default where SCHED_FIFO is permitted): the daemon's loop and the emulator on the same CPU (the
+last), the daemon blocking on the bus at SCHED_FIFO 10 so each frame preempts the emulator at
+once, the emulator at normal priority spinning the whole period so that CPU never idles (a halted
+vCPU here wakes up to ~0.4 ms late about 1 % of the time); the other CPU is left to the kernel's
+and the VM's own threads, which otherwise preempt one of the two spinning processes. **apart**:
+the daemon's loop spinning on the last CPU and the emulator on the others, both at normal priority
+(a FIFO spinner starves the kernel's own work).
 """
 
 from __future__ import annotations
@@ -47,25 +52,39 @@ from tools.children import stop_child
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: placement defaults, each measured on the 2-vCPU VM (README, bench loop)
+PLACEMENTS = ("shared", "apart")
+SHARED = {"rt_priority": 10, "spin": 0.0, "sim_spin": 0.0006}
+APART = {"rt_priority": 0, "spin": 0.0009, "sim_spin": 0.00055}
+
+
 def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds of loop (default 30)")
     p.add_argument("--scenario", default="3", metavar="ID",
                    help="scenario the emulator runs and the daemon renders (default 3: controller on)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
-                   help="SCHED_FIFO priority for the daemon's loop, the emulator and the hub "
-                   "(default 0: off; refused -> normal priority)")
+    p.add_argument("--placement", choices=PLACEMENTS, default=None,
+                   help="shared: the daemon's loop and the emulator both on CPU N, the daemon blocking "
+                   "on the bus at SCHED_FIFO (it preempts the spinning emulator when a frame comes), "
+                   "the other CPUs left to the rest of the machine; apart: the daemon's loop spinning "
+                   "on CPU N, the emulator on the other CPUs (default: shared where SCHED_FIFO is "
+                   "permitted, else apart, and the output says why)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority for the daemon's loop (and a --hub process one above it); "
+                   f"apart: the emulator one below (default {SHARED['rt_priority']} shared, "
+                   f"{APART['rt_priority']} apart: off; 0: off)")
     p.add_argument("--cpu", type=int, default=_default_cpu(), metavar="N",
-                   help="pin the daemon's loop to CPU N and keep the emulator (and hub) off it "
-                   f"(default {_default_cpu()}: the last CPU; -1: no pinning)")
+                   help="the daemon's loop's CPU; see --placement for the emulator's "
+                   f"(default {_default_cpu()}: the last CPU; -1: no pinning, placement apart)")
     p.add_argument("--hub", choices=("process", "emulator"), default="emulator",
                    help="where the hub runs: inside the emulator, driven by its own thread (default: "
                         "two processes, like a device on SocketCAN), or in a third process")
-    p.add_argument("--spin", type=float, default=0.0009, metavar="S",
+    p.add_argument("--spin", type=float, default=None, metavar="S",
                    help="the daemon's loop.spin: poll instead of blocking this long before a frame is due "
-                   "(default 0.0009; 0: block)")
-    p.add_argument("--sim-spin", type=float, default=0.00055, metavar="S",
+                   f"(default {SHARED['spin']:g} shared, {APART['spin']:g} apart; 0: block)")
+    p.add_argument("--sim-spin", type=float, default=None, metavar="S",
                    help="the emulator's --spin: poll instead of blocking this long before it computes a "
-                   "sample (default 0.00055; 0: block)")
+                   f"sample (default {SHARED['sim_spin']:g} shared: the whole period, so its CPU never "
+                   f"idles; {APART['sim_spin']:g} apart; 0: block)")
     p.add_argument("--floor", type=float, default=5.0, metavar="S",
                    help="seconds of each machine-floor probe run first (one process, then two: "
                    "tools/machine_floor.py; 0: skip)")
@@ -85,8 +104,8 @@ def _default_cpu() -> int:
     return cpus[-1] if len(cpus) > 1 else -1
 
 
-def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) -> subprocess.Popen:
-    """A ``haptics`` child; with ``avoid_cpu`` it may run on every CPU but that one (the loop's)."""
+def _spawn(args: list[str], rt_priority: int = 0, cpus: set[int] | None = None) -> subprocess.Popen:
+    """A ``haptics`` child, on ``cpus`` if given (and not empty)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     def setup() -> None:  # runs in the child before exec; a refusal leaves it as it was
@@ -95,14 +114,34 @@ def _spawn(args: list[str], rt_priority: int = 0, avoid_cpu: int | None = None) 
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
             except OSError:
                 pass
-        if avoid_cpu is not None:
-            others = os.sched_getaffinity(0) - {avoid_cpu}
-            if others:
-                os.sched_setaffinity(0, others)
+        if cpus:
+            os.sched_setaffinity(0, cpus)
 
     return subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=setup if (rt_priority or avoid_cpu is not None) else None)
+                            preexec_fn=setup if (rt_priority or cpus) else None)
+
+
+def resolve_placement(args: argparse.Namespace, cpu: int | None) -> tuple[str, dict, str | None]:
+    """(placement, its settings with the user's overrides, why the default fell back or None).
+    Raises SystemExit with the reason for a shared placement that cannot be had."""
+    from driver.rt import fifo_refusal
+
+    want = args.placement
+    note = None
+    if want in (None, "shared"):
+        prio = SHARED["rt_priority"] if args.rt_priority is None else args.rt_priority
+        why = ("no CPU to share (--cpu -1 or a single CPU)" if cpu is None
+               else fifo_refusal(prio) if prio else None)
+        if why is None:
+            want = "shared"
+        elif want == "shared":
+            raise SystemExit(f"haptics bench loop: --placement shared: {why}")
+        else:
+            want, note = "apart", f"placement apart, not shared: {why}"
+    base = SHARED if want == "shared" else APART
+    chosen = {k: base[k] if getattr(args, k) is None else getattr(args, k) for k in base}
+    return want, chosen, note
 
 
 #: the issue's targets on this machine (goals: 150 µs, 50 µs, 0.01 %)
@@ -139,23 +178,33 @@ def run(args: argparse.Namespace) -> dict:
     load_before = os.getloadavg()
     floor = None
     chain = None
-    prio = args.rt_priority
     cpu = None if args.cpu is None or args.cpu < 0 else args.cpu
+    placement, chosen, note = resolve_placement(args, cpu)
+    if note:
+        _say(f"bench loop: {note}")
+    prio = chosen["rt_priority"]
+    shared = placement == "shared"
+    if shared and not prio:
+        _say("bench loop: warning: shared placement without SCHED_FIFO: the daemon waits for the "
+             "spinning emulator's time slice (measured: 7 % of frames missed)")
+    # apart: the emulator (and hub) off the loop's CPU, the emulator at FIFO one below the loop
+    sim_cpus = {cpu} if shared else (None if cpu is None else (os.sched_getaffinity(0) - {cpu}) or None)
+    sim_prio = 0 if shared else (max(prio - 1, 1) if prio else 0)
     if args.floor > 0:  # the same machine, the same minute, nothing else running yet
         from tools.machine_floor import chain_probe, probe
 
         _say(f"bench loop: machine floor, one process ({args.floor:g} s)")
         floor = probe(args.floor)
         _say(f"bench loop: machine floor, two processes ({args.floor:g} s)")
-        chain = chain_probe(args.floor, cpu)
-    sim_timing = ["--spin", str(args.sim_spin)]
+        chain = chain_probe(args.floor, cpu, shared=shared, rt_priority=prio)
+    sim_timing = ["--spin", str(chosen["sim_spin"])]
     # the chain device -> hub -> daemon -> hub -> device: the hub (pure forwarding) above the daemon,
     # the emulator (which spins before each deadline) below it, so a spin never delays a cycle
     hub = None
     sim = None
     try:
         if args.hub == "process":
-            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, cpu)
+            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, sim_cpus)
             assert hub.stdout is not None
             line = hub.stdout.readline()
             m = re.search(r"127\.0\.0\.1:(\d+)", line)
@@ -168,14 +217,14 @@ def run(args: argparse.Namespace) -> dict:
                 port = so.getsockname()[1]
         scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
         cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
-                            "loop": {"status_every": 0.0, "rt_priority": args.rt_priority,
-                                     "spin": args.spin, **({"cpu": cpu} if cpu is not None else {})}})
+                            "loop": {"status_every": 0.0, "rt_priority": prio,
+                                     "spin": chosen["spin"], **({"cpu": cpu} if cpu is not None else {})}})
         hub_args = ["--start-hub"] if args.hub == "emulator" else []
         if args.hub == "emulator":  # the emulator (and its hub) first; the daemon joins it
             sim = _spawn(["sim", "--port", str(port), *hub_args, *sim_timing,
                           "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         max(prio - 1, 1) if prio else 0, cpu)
+                         sim_prio, sim_cpus)
             from driver.hub import hub_is_listening
 
             end = time.monotonic() + 30.0
@@ -194,7 +243,7 @@ def run(args: argparse.Namespace) -> dict:
         if sim is None:
             sim = _spawn(["sim", "--port", str(port), *sim_timing, "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         max(prio - 1, 1) if prio else 0, cpu)
+                         sim_prio, sim_cpus)
         assert sim.stdout is not None
         for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
             if line.startswith("t="):
@@ -204,8 +253,9 @@ def run(args: argparse.Namespace) -> dict:
         _say(f"bench loop: daemon against the emulator ({args.duration:g} s)")
         ours = [os.getpid(), sim.pid, *([hub.pid] if hub is not None else []),
                 *(r.proc.pid for r in recorders if r.proc is not None)]
-        census0, t_census = cpu_census.snapshot(), time.monotonic()
+        census0, t_census, ticks0 = cpu_census.snapshot(), time.monotonic(), cpu_census.cpu_ticks()
         summary = daemon.run(duration=args.duration)
+        steal = cpu_census.steal_pct(ticks0, cpu_census.cpu_ticks())
         other_threads = cpu_census.others(census0, cpu_census.snapshot(), time.monotonic() - t_census, ours)
     finally:
         sim_out = stop_child(sim) if sim is not None else ""
@@ -224,6 +274,11 @@ def run(args: argparse.Namespace) -> dict:
         "stale_events": summary["stale_events"],
         "timeouts": summary["timeouts"],
         "rt": summary["rt"],
+        "placement": placement,
+        **({"placement_note": note} if note else {}),
+        "rt_priority": prio,
+        "spin_s": chosen["spin"],
+        "sim_spin_s": chosen["sim_spin"],
         "scenario": args.scenario,
         "log_can": bool(args.log_can),
         "emulator_late_over_100us": done[0] if done else None,
@@ -235,6 +290,7 @@ def run(args: argparse.Namespace) -> dict:
         "machine_floor": floor,
         "chain_floor": chain,
         "other_threads": other_threads,
+        "steal_pct": steal,
     }
     out["targets_met"] = _meets(out)
     if floor is not None:

@@ -90,12 +90,13 @@ def probe(duration: float = 5.0, period: float = 1e-3, work_us: float = 50.0, sp
             "stalls": stalls(min(duration, 2.0))}
 
 
-def _send_child(port: int, duration: float, avoid_cpu: int | None) -> None:
-    """The sender: one line per 1 ms deadline, busy-waiting to each (runs in the child)."""
-    if avoid_cpu is not None:
-        others = os.sched_getaffinity(0) - {avoid_cpu}
-        if others:
-            os.sched_setaffinity(0, others)
+def _send_child(port: int, duration: float, cpu: int | None, shared: bool = False) -> None:
+    """The sender: one line per 1 ms deadline, busy-waiting to each (runs in the child), on
+    ``cpu`` itself (``shared``) or on the other CPUs."""
+    if cpu is not None:
+        cpus = {cpu} if shared else os.sched_getaffinity(0) - {cpu}
+        if cpus:
+            os.sched_setaffinity(0, cpus)
     so = socket.create_connection(("127.0.0.1", port))
     so.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     pc = time.perf_counter_ns
@@ -111,11 +112,19 @@ def _send_child(port: int, duration: float, avoid_cpu: int | None) -> None:
     so.close()
 
 
-def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
-    """Arrival jitter of a do-nothing 1 kHz sender in another process (receiver pinned to ``cpu``)."""
+def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = False,
+                rt_priority: int = 0) -> dict:
+    """Arrival jitter of a do-nothing 1 kHz sender in another process (receiver pinned to ``cpu``).
+
+    As ``haptics bench loop`` places its two processes: apart (default), the sender on the other
+    CPUs and this process busy-polling; ``shared``, the sender on ``cpu`` too and this process
+    blocking in ``recv`` at SCHED_FIFO ``rt_priority`` (0: normal priority), so each line preempts it."""
+    from driver import rt
+
     timing = LoopTiming(1e-3)
     pc = time.perf_counter_ns
     old = os.sched_getaffinity(0) if cpu is not None else None
+    old_policy = None
     child = conn = None
     try:
         with socket.socket() as ls:
@@ -125,15 +134,21 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
             child = subprocess.Popen([sys.executable, "-c",
                                       "import sys; from tools.machine_floor import _send_child; "
                                       "_send_child(int(sys.argv[1]), float(sys.argv[2]), "
-                                      "None if sys.argv[3] == '-' else int(sys.argv[3]))",
+                                      "None if sys.argv[3] == '-' else int(sys.argv[3]), sys.argv[4] == '1')",
                                       str(ls.getsockname()[1]), str(duration),
-                                      "-" if cpu is None else str(cpu)],
+                                      "-" if cpu is None else str(cpu), "1" if shared else "0"],
                                      cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             conn, _ = ls.accept()
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
+        if shared and rt_priority:
+            try:
+                old_policy = rt.set_fifo(rt_priority)
+            except (OSError, ValueError) as err:
+                print(f"chain floor: SCHED_FIFO {rt_priority} refused ({err}): normal priority",
+                      file=sys.stderr)
         pending = b""
-        conn.setblocking(False)
+        conn.setblocking(shared)
         while True:
             try:
                 data = conn.recv(4096)
@@ -150,6 +165,8 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
     finally:
         if conn is not None:
             conn.close()
+        if old_policy is not None:
+            os.sched_setscheduler(0, old_policy[0], os.sched_param(old_policy[1]))
         if old is not None:
             os.sched_setaffinity(0, old)
         if child is not None:
@@ -160,4 +177,5 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None) -> dict:
                 child.wait()
     out = timing.summary()
     return {"cycles": out["cycles"], "period_jitter_us": out["period_jitter_us"],
-            "missed_frames": out["missed_frames"], "duration_s": duration}
+            "missed_frames": out["missed_frames"], "duration_s": duration,
+            "placement": "shared" if shared else "apart", "fifo": old_policy is not None}
