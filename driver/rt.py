@@ -91,14 +91,31 @@ def set_fifo(priority: int) -> tuple[int, int]:
     return old
 
 
+def restore_policy(old: tuple[int, int]) -> str | None:
+    """Put back a (policy, priority) that :func:`set_fifo` returned; the error, if refused."""
+    try:
+        os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
+    except OSError as err:
+        return str(err)
+    return None
+
+
 def fifo_refusal(priority: int) -> str | None:
     """Why this thread may not run at SCHED_FIFO ``priority`` (None: it may); tried, then undone."""
     try:
         old = set_fifo(priority)
     except (OSError, ValueError, AttributeError) as err:
-        return str(err)
-    os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
+        return str(err) or type(err).__name__
+    restore_policy(old)
     return None
+
+
+def companion_cpus(cpu: int | None, shared: bool) -> set[int] | None:
+    """The CPUs for a process that runs beside a loop pinned to ``cpu``: that CPU itself
+    (``shared``) or all the others this process may use; None for no pinning (nothing left)."""
+    if cpu is None:
+        return None
+    return {cpu} if shared else (os.sched_getaffinity(0) - {cpu}) or None
 
 
 def idle_collect(threshold: int = GC_IDLE_THRESHOLD) -> bool:
@@ -111,11 +128,8 @@ def idle_collect(threshold: int = GC_IDLE_THRESHOLD) -> bool:
 
 def restore(st: RtState) -> None:
     """Undo :func:`apply` (GC back on, old policy and affinity)."""
-    if st.policy is not None:
-        try:
-            os.sched_setscheduler(0, st.policy[0], os.sched_param(st.policy[1]))
-        except OSError as err:
-            log.warning("could not restore the scheduling policy: %s", err)
+    if st.policy is not None and (err := restore_policy(st.policy)) is not None:
+        log.warning("could not restore the scheduling policy: %s", err)
     if st.affinity is not None:
         try:
             os.sched_setaffinity(0, st.affinity)

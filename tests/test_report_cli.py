@@ -97,21 +97,48 @@ def test_bench_loop_placement_defaults_fall_back_loudly_and_explicit_requests_fa
 
     p = argparse.ArgumentParser()
     add_run_args(p)
+
+    def resolve(*argv: str, cpu: int | None = 1):
+        return resolve_placement(p.parse_args(list(argv)), cpu)
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
     monkeypatch.setattr(rt, "fifo_refusal", lambda prio: None)  # permitted
-    assert resolve_placement(p.parse_args([]), 1) == ("shared", SHARED, None)
-    placement, chosen, _ = resolve_placement(p.parse_args(["--spin", "0.0002"]), 1)
-    assert placement == "shared" and chosen == {**SHARED, "spin": 0.0002}  # the user's value wins
-    placement, chosen, note = resolve_placement(p.parse_args([]), None)  # nothing pinned
-    assert (placement, chosen) == ("apart", APART) and "no CPU to share" in note
-    assert resolve_placement(p.parse_args(["--placement", "apart"]), 1) == ("apart", APART, None)
+    assert resolve() == ("shared", SHARED, None)
+    placement, chosen, _ = resolve("--sim-spin", "0.0005")
+    assert placement == "shared" and chosen == {**SHARED, "sim_spin": 0.0005}  # the user's value wins
+    assert resolve("--placement", "apart") == ("apart", APART, None)
+    # the default falls back, naming why: nothing pinned, a polling daemon, no FIFO asked for
+    for argv, cpu, why in ((), None, "no CPU to share"), (("--spin", "0.0009"), 1, "must block"), \
+            (("--rt-priority", "0"), 1, "--rt-priority 0"):
+        placement, chosen, note = resolve(*argv, cpu=cpu)
+        assert placement == "apart" and why in note and chosen == {**APART, **{
+            k: v for k, v in vars(p.parse_args(list(argv))).items() if k in APART and v is not None}}
+    # asked for explicitly: a polling daemon would starve the emulator at FIFO, so it is refused
+    with pytest.raises(SystemExit, match="must block"):
+        resolve("--placement", "shared", "--spin", "0.0009")
+    assert resolve("--placement", "shared", "--rt-priority", "0")[0] == "shared"  # allowed, warned
+    with pytest.raises(SystemExit, match="--rt-priority must be 0..99"):
+        resolve("--rt-priority", "150")
+    with pytest.raises(SystemExit, match="--cpu 7: not one of this process's CPUs"):
+        resolve(cpu=7)
 
     monkeypatch.setattr(rt, "fifo_refusal", lambda prio: "Operation not permitted")
-    placement, chosen, note = resolve_placement(p.parse_args([]), 1)
+    placement, chosen, note = resolve()
     assert (placement, chosen) == ("apart", APART) and "Operation not permitted" in note
     with pytest.raises(SystemExit, match="--placement shared: Operation not permitted"):
-        resolve_placement(p.parse_args(["--placement", "shared"]), 1)
-    # without FIFO asked for, nothing is refused: shared at normal priority (the bench warns)
-    assert resolve_placement(p.parse_args(["--rt-priority", "0"]), 1)[0] == "shared"
+        resolve("--placement", "shared")
+
+
+def test_bench_loop_places_the_children_as_each_placement_says(monkeypatch):
+    from tools.bench_loop import children
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})
+    # apart, as before the option existed: off the loop's CPU, the emulator below the loop, the hub above
+    assert children("apart", 2, 10) == {"sim_cpus": {0, 1}, "sim_prio": 9, "hub_cpus": {0, 1}, "hub_prio": 11}
+    assert children("apart", 2, 0) == {"sim_cpus": {0, 1}, "sim_prio": 0, "hub_cpus": {0, 1}, "hub_prio": 0}
+    assert children("apart", None, 1)["sim_cpus"] is None and children("apart", 2, 1)["sim_prio"] == 1
+    # shared: on the loop's CPU, the spinning emulator never at FIFO
+    assert children("shared", 2, 10) == {"sim_cpus": {2}, "sim_prio": 0, "hub_cpus": {2}, "hub_prio": 11}
 
 
 def test_bench_loop_takes_the_emulators_last_status_line():

@@ -101,8 +101,11 @@ def test_chain_floor_probe_shared_runs_the_sender_on_the_receivers_cpu():
     cpu = max(os.sched_getaffinity(0))
     before = os.sched_getaffinity(0), os.sched_getscheduler(0)
     out = chain_probe(0.4, cpu, shared=True, rt_priority=10)
-    assert out["placement"] == "shared"
+    assert out["placement"] == "shared" and out["sender_cpus"] == [cpu]  # as the sender itself saw it
     # the receiver blocks, so a sender spinning on the same CPU still gets every line through
     assert 200 <= out["cycles"] + out["missed_frames"] <= 401
     assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before  # put back as it was
     assert out["fifo"] == (rt.fifo_refusal(10) is None)
+    if len(before[0]) > 1:  # apart: the sender anywhere but there
+        apart = chain_probe(0.2, cpu)
+        assert apart["placement"] == "apart" and cpu not in apart["sender_cpus"]

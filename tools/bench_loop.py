@@ -65,9 +65,10 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--placement", choices=PLACEMENTS, default=None,
                    help="shared: the daemon's loop and the emulator both on CPU N, the daemon blocking "
                    "on the bus at SCHED_FIFO (it preempts the spinning emulator when a frame comes), "
-                   "the other CPUs left to the rest of the machine; apart: the daemon's loop spinning "
-                   "on CPU N, the emulator on the other CPUs (default: shared where SCHED_FIFO is "
-                   "permitted, else apart, and the output says why)")
+                   "the other CPUs left to the rest of the machine (a --hub process hub too); apart: "
+                   "the daemon's loop spinning on CPU N, the emulator on the other CPUs (default: "
+                   "shared where SCHED_FIFO is permitted and the daemon blocks, else apart, and the "
+                   "output says why)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="P",
                    help="SCHED_FIFO priority for the daemon's loop (and a --hub process one above it); "
                    f"apart: the emulator one below (default {SHARED['rt_priority']} shared, "
@@ -105,34 +106,68 @@ def _default_cpu() -> int:
 
 
 def _spawn(args: list[str], rt_priority: int = 0, cpus: set[int] | None = None) -> subprocess.Popen:
-    """A ``haptics`` child, on ``cpus`` if given (and not empty)."""
+    """A ``haptics`` child at SCHED_FIFO ``rt_priority`` (0: normal priority, whatever this
+    process runs at), on ``cpus`` if given."""
+    from driver.rt import set_fifo
+
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     def setup() -> None:  # runs in the child before exec; a refusal leaves it as it was
-        if rt_priority:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-            except OSError:
-                pass
+        try:
+            if rt_priority:
+                set_fifo(rt_priority)
+            elif hasattr(os, "SCHED_OTHER"):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, ValueError):
+            pass
         if cpus:
             os.sched_setaffinity(0, cpus)
 
     return subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=setup if (rt_priority or cpus) else None)
+                            preexec_fn=setup if hasattr(os, "sched_setscheduler") else None)
+
+
+def children(placement: str, cpu: int | None, prio: int) -> dict:
+    """Where the emulator and a ``--hub process`` hub run and at what SCHED_FIFO priority (0: normal).
+
+    shared: both on the loop's CPU, the emulator at normal priority (a FIFO spinner would starve
+    the loop's CPU), the hub one above the loop (it only forwards, then blocks). apart: both off
+    the loop's CPU, the emulator one below the loop, the hub one above (when the loop has FIFO)."""
+    from driver.rt import companion_cpus
+
+    shared = placement == "shared"
+    cpus = companion_cpus(cpu, shared)
+    return {"sim_cpus": cpus, "sim_prio": 0 if shared or not prio else max(prio - 1, 1),
+            "hub_cpus": cpus, "hub_prio": min(prio + 1, 99) if prio else 0}
 
 
 def resolve_placement(args: argparse.Namespace, cpu: int | None) -> tuple[str, dict, str | None]:
     """(placement, its settings with the user's overrides, why the default fell back or None).
-    Raises SystemExit with the reason for a shared placement that cannot be had."""
+
+    The default is shared only with a CPU to share, SCHED_FIFO asked for and permitted, and a
+    daemon that blocks (``--spin 0``): a spinning daemon at FIFO would starve the emulator on its
+    CPU. Raises SystemExit naming the reason for a bad ``--cpu``/``--rt-priority`` or for an
+    explicit ``--placement shared`` that cannot be had."""
     from driver.rt import fifo_refusal
 
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        raise SystemExit(f"haptics bench loop: --rt-priority must be 0..99 (0: off), got {args.rt_priority}")
+    if cpu is not None and hasattr(os, "sched_getaffinity") and cpu not in os.sched_getaffinity(0):
+        raise SystemExit(f"haptics bench loop: --cpu {cpu}: not one of this process's CPUs "
+                         f"{sorted(os.sched_getaffinity(0))} (-1: no pinning)")
     want = args.placement
     note = None
     if want in (None, "shared"):
         prio = SHARED["rt_priority"] if args.rt_priority is None else args.rt_priority
-        why = ("no CPU to share (--cpu -1 or a single CPU)" if cpu is None
-               else fifo_refusal(prio) if prio else None)
+        if cpu is None:
+            why = "no CPU to share (--cpu -1 or a single CPU)"
+        elif args.spin:
+            why = f"the daemon must block on the shared CPU, --spin {args.spin:g} asks it to poll"
+        elif not prio:
+            why = None if want == "shared" else "no SCHED_FIFO for the daemon (--rt-priority 0)"
+        else:
+            why = fifo_refusal(prio)
         if why is None:
             want = "shared"
         elif want == "shared":
@@ -187,9 +222,7 @@ def run(args: argparse.Namespace) -> dict:
     if shared and not prio:
         _say("bench loop: warning: shared placement without SCHED_FIFO: the daemon waits for the "
              "spinning emulator's time slice (measured: 7 % of frames missed)")
-    # apart: the emulator (and hub) off the loop's CPU, the emulator at FIFO one below the loop
-    sim_cpus = {cpu} if shared else (None if cpu is None else (os.sched_getaffinity(0) - {cpu}) or None)
-    sim_prio = 0 if shared else (max(prio - 1, 1) if prio else 0)
+    kids = children(placement, cpu, prio)
     if args.floor > 0:  # the same machine, the same minute, nothing else running yet
         from tools.machine_floor import chain_probe, probe
 
@@ -204,7 +237,7 @@ def run(args: argparse.Namespace) -> dict:
     sim = None
     try:
         if args.hub == "process":
-            hub = _spawn(["hub", "--port", "0"], min(prio + 1, 99) if prio else 0, sim_cpus)
+            hub = _spawn(["hub", "--port", "0"], kids["hub_prio"], kids["hub_cpus"])
             assert hub.stdout is not None
             line = hub.stdout.readline()
             m = re.search(r"127\.0\.0\.1:(\d+)", line)
@@ -224,7 +257,7 @@ def run(args: argparse.Namespace) -> dict:
             sim = _spawn(["sim", "--port", str(port), *hub_args, *sim_timing,
                           "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         sim_prio, sim_cpus)
+                         kids["sim_prio"], kids["sim_cpus"])
             from driver.hub import hub_is_listening
 
             end = time.monotonic() + 30.0
@@ -243,7 +276,7 @@ def run(args: argparse.Namespace) -> dict:
         if sim is None:
             sim = _spawn(["sim", "--port", str(port), *sim_timing, "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
-                         sim_prio, sim_cpus)
+                         kids["sim_prio"], kids["sim_cpus"])
         assert sim.stdout is not None
         for line in sim.stdout:  # measure from the emulator's steady state, not its start-up
             if line.startswith("t="):

@@ -93,10 +93,12 @@ def probe(duration: float = 5.0, period: float = 1e-3, work_us: float = 50.0, sp
 def _send_child(port: int, duration: float, cpu: int | None, shared: bool = False) -> None:
     """The sender: one line per 1 ms deadline, busy-waiting to each (runs in the child), on
     ``cpu`` itself (``shared``) or on the other CPUs."""
-    if cpu is not None:
-        cpus = {cpu} if shared else os.sched_getaffinity(0) - {cpu}
-        if cpus:
-            os.sched_setaffinity(0, cpus)
+    from driver.rt import companion_cpus
+
+    cpus = companion_cpus(cpu, shared)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
+    print(",".join(map(str, sorted(os.sched_getaffinity(0)))), flush=True)  # where it runs, for the parent
     so = socket.create_connection(("127.0.0.1", port))
     so.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     pc = time.perf_counter_ns
@@ -137,6 +139,7 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
                                       "None if sys.argv[3] == '-' else int(sys.argv[3]), sys.argv[4] == '1')",
                                       str(ls.getsockname()[1]), str(duration),
                                       "-" if cpu is None else str(cpu), "1" if shared else "0"],
+                                     stdout=subprocess.PIPE, text=True,
                                      cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             conn, _ = ls.accept()
         if cpu is not None:
@@ -144,7 +147,7 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
         if shared and rt_priority:
             try:
                 old_policy = rt.set_fifo(rt_priority)
-            except (OSError, ValueError) as err:
+            except (OSError, ValueError, AttributeError) as err:
                 print(f"chain floor: SCHED_FIFO {rt_priority} refused ({err}): normal priority",
                       file=sys.stderr)
         pending = b""
@@ -165,17 +168,28 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
     finally:
         if conn is not None:
             conn.close()
-        if old_policy is not None:
-            os.sched_setscheduler(0, old_policy[0], os.sched_param(old_policy[1]))
+        if old_policy is not None and (err := rt.restore_policy(old_policy)) is not None:
+            print(f"chain floor: could not restore the scheduling policy ({err})", file=sys.stderr)
         if old is not None:
-            os.sched_setaffinity(0, old)
+            try:
+                os.sched_setaffinity(0, old)
+            except OSError as err:
+                print(f"chain floor: could not restore the CPU affinity ({err})", file=sys.stderr)
+        sender_cpus = ""
         if child is not None:
             try:
-                child.wait(10)
+                sender_cpus = child.communicate(timeout=10)[0]
             except subprocess.TimeoutExpired:
                 child.kill()
-                child.wait()
+                sender_cpus = child.communicate()[0]
     out = timing.summary()
     return {"cycles": out["cycles"], "period_jitter_us": out["period_jitter_us"],
             "missed_frames": out["missed_frames"], "duration_s": duration,
-            "placement": "shared" if shared else "apart", "fifo": old_policy is not None}
+            "placement": "shared" if shared else "apart", "fifo": old_policy is not None,
+            "sender_cpus": _cpus(sender_cpus)}
+
+
+def _cpus(line: str) -> list[int] | None:
+    """The sender's "0,1" report; None if it said nothing (it failed before)."""
+    words = line.split()
+    return [int(c) for c in words[0].split(",")] if words else None
