@@ -120,13 +120,13 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
 
     As ``haptics bench loop`` places its two processes: apart (default), the sender on the other
     CPUs and this process busy-polling; ``shared``, the sender on ``cpu`` too and this process
-    blocking in ``recv`` at SCHED_FIFO ``rt_priority`` (0: normal priority), so each line preempts it."""
+    blocking in ``recv`` at SCHED_FIFO ``rt_priority`` (0: normal priority), so each line preempts it.
+    The receiver is prepared as the daemon's loop is (``driver.rt.apply``) and put back after."""
     from driver import rt
 
     timing = LoopTiming(1e-3)
     pc = time.perf_counter_ns
-    old = os.sched_getaffinity(0) if cpu is not None else None
-    old_policy = None
+    st = None
     child = conn = None
     try:
         with socket.socket() as ls:
@@ -142,14 +142,8 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
                                      stdout=subprocess.PIPE, text=True,
                                      cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             conn, _ = ls.accept()
-        if cpu is not None:
-            os.sched_setaffinity(0, {cpu})
-        if shared and rt_priority:
-            try:
-                old_policy = rt.set_fifo(rt_priority)
-            except (OSError, ValueError, AttributeError) as err:
-                print(f"chain floor: SCHED_FIFO {rt_priority} refused ({err}): normal priority",
-                      file=sys.stderr)
+        # the daemon's own preparation (a refusal warns and runs on), undone below
+        st = rt.apply(rt_priority if shared and rt_priority else None, cpu, freeze=False)
         pending = b""
         conn.setblocking(shared)
         while True:
@@ -168,13 +162,8 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
     finally:
         if conn is not None:
             conn.close()
-        if old_policy is not None and (err := rt.restore_policy(old_policy)) is not None:
-            print(f"chain floor: could not restore the scheduling policy ({err})", file=sys.stderr)
-        if old is not None:
-            try:
-                os.sched_setaffinity(0, old)
-            except OSError as err:
-                print(f"chain floor: could not restore the CPU affinity ({err})", file=sys.stderr)
+        if st is not None:
+            rt.restore(st)
         sender_cpus = ""
         if child is not None:
             try:
@@ -185,7 +174,7 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
     out = timing.summary()
     return {"cycles": out["cycles"], "period_jitter_us": out["period_jitter_us"],
             "missed_frames": out["missed_frames"], "duration_s": duration,
-            "placement": "shared" if shared else "apart", "fifo": old_policy is not None,
+            "placement": "shared" if shared else "apart", "fifo": bool(st and st.fifo),
             "sender_cpus": _cpus(sender_cpus)}
 
 
