@@ -8,7 +8,7 @@
   one (a real firmware change after a reboot) — heartbeats carry no checksum, and one corrupted or
   foreign frame must not stop the loop.
 * The latest encoder sample is in :attr:`theta` (rad: the wire counts through the host decode of
-  ``estimator.sensing.decode_angles``, half-count corrected, the same as the offline runner's),
+  ``driver.protocol.decode_angles``, half-count corrected, the same as the offline runner's),
   :attr:`counter`, :attr:`status`, :attr:`k` (sample number since the first one seen, advanced by
   the counter, so a lost frame advances it by two), :attr:`step` (the counter advance of the last
   fresh sample: 1 normally, > 1 after lost frames, 0 for the first sample and after a resync) and
@@ -46,13 +46,13 @@ from driver.protocol import (
     FrameError,
     NodeIds,
     counter_is_fresh,
+    decode_angles,
     decode_brake_status,
     decode_encoder,
     decode_heartbeat,
     decode_truth,
     encode_brake_cmd,
 )
-from estimator.sensing import decode_angles
 
 log = logging.getLogger("driver.client")
 

@@ -22,7 +22,7 @@ for that sample and re-initialises at the next. :meth:`Daemon.stop` (signal hand
 ends the loop within one frame timeout; shutdown ALWAYS sends zero-current commands, then flushes
 telemetry and recorders.
 
-**Hygiene** (driver/rt.py): helper threads (telemetry writer, CAN recorder) start first, then GC
+**Hygiene** (driver/bus/rt.py): helper threads (telemetry writer, CAN recorder) start first, then GC
 frozen + disabled (gen-0 collections only in the cycle's slack), timer slack 1 ns, optional
 SCHED_FIFO / CPU pinning of the loop thread with a warning fallback. Per cycle the loop writes
 telemetry with one ``pack_into`` and sends a reused ``can.Message``; the ControlStep's own
@@ -46,7 +46,7 @@ from typing import Protocol
 import can
 import numpy as np
 
-from driver import rt
+from driver.bus import rt
 from driver.client import DeviceClient, NodeMissingError
 from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
 from driver.protocol import ENC_STATUS_GLITCH, ENC_STATUS_REBOOT, NodeIds

@@ -47,7 +47,7 @@ scenario and resolution (R scales with the encoder, nothing else does):
   controller it chattered there, engaging and releasing every other sample as the rate estimate
   crossed zero. SURE_SIGN: by the mean of S4's and S6's errors relative to the paper at 12, 14 and
   16 bits, 0.95 … 0.99999 gave 0.498, 0.455, 0.432, 0.429, 0.406 (0.620 without the release);
-  stricter values keep buying estimation with rendering (tools/rendering.py, S4 at 14 bits: the
+  stricter values keep buying estimation with rendering (tools/report/rendering.py, S4 at 14 bits: the
   gap to the best displayable force 17.9 % without, 19.0 % at 0.9999, 21.0 % at 1 − 10⁻¹²) and
   0.9999 is the knee of that trade. jkf's S3 and S5 were worse with it (S3 2.86° / 2.01 % →
   3.01° / 2.65 % at 0.99), so the other rules do not ask. Its own rule: τ_u = 3 mN·m and

@@ -12,9 +12,8 @@ Kinds:
 Decode. The encoder node (``firmware_sim/encoder_node.py``) *floors*: register
 q = ⌊(θ + offset)/LSB⌋ mod 2^bits, so q·LSB lies in (θ + offset − LSB, θ + offset]. The host adds
 half a count back, θ̂ = q·LSB + LSB/2, which centres the error in (−LSB/2, LSB/2] (zero mean)
-instead of a −LSB/2 bias. On the wire q travels in 1/65536 rev, signed, wrapped to [−π, π)
-(``driver.protocol``); :func:`decode_angles` turns the wire counts of one ENCODER frame into
-radians for a given encoder resolution. Resolutions above 16 bits do not fit the wire: they exist
+instead of a −LSB/2 bias. On the wire q travels in 1/65536 rev (``driver.protocol.decode_angles``
+decodes an ENCODER frame; this module knows no bus). Resolutions above the wire's 16 bits exist
 only offline, as "noise-free" checks, decoded from the register value (:func:`decode_register`).
 """
 
@@ -24,28 +23,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from driver.protocol import RAD_PER_COUNT, WIRE_COUNTS_PER_REV
-
 from .kalman import KalmanVelocity, lsb, tuned_q
 
 KINDS = ("ideal", "encoder_kalman")
-WIRE_BITS = WIRE_COUNTS_PER_REV.bit_length() - 1  # the wire unit is 1/65536 rev: 16
 #: sub-count mounting offsets [counts] of the three joints: grids at 0, 1/3, 2/3 of a count never line up
 STAGGERED = (0.0, 1.0 / 3.0, 2.0 / 3.0)
 
 Vec3 = tuple[float, float, float]
-
-
-def decode_wire(counts: int, bits: int) -> float:
-    """One signed wire value (1/65536 rev) of a ``bits``-per-revolution encoder → angle [rad]."""
-    if not 1 <= bits <= WIRE_BITS:
-        raise ValueError(f"wire decode: encoder resolution must be 1..{WIRE_BITS} bits, got {bits!r}")
-    return counts * RAD_PER_COUNT + 0.5 * lsb(bits)
-
-
-def decode_angles(counts: tuple[int, int, int], bits: int) -> Vec3:
-    """The three wire values of one ENCODER frame → joint angles [rad] (half-count corrected)."""
-    return (decode_wire(counts[0], bits), decode_wire(counts[1], bits), decode_wire(counts[2], bits))
 
 
 def decode_register(q: int, bits: int) -> float:
@@ -83,11 +67,6 @@ class Sensing:
         return self.kind == "ideal"
 
     @property
-    def on_wire(self) -> bool:
-        """True if the counts fit the protocol's 16-bit wire unit (a bus run is possible)."""
-        return self.encoder_bits <= WIRE_BITS
-
-    @property
     def q_effective(self) -> float:
         return tuned_q(self.encoder_bits) if self.q is None else float(self.q)
 
@@ -103,14 +82,6 @@ class Sensing:
         if self.ideal:
             return None
         return KalmanVelocity(dt, self.encoder_bits, self.q_effective, p0_rate=self.p0_rate)
-
-    def decode(self, values: tuple[int, int, int]) -> Vec3:
-        """Host decode of one sample: wire counts (≤ 16 bits) or register values (> 16 bits)."""
-        b = self.encoder_bits
-        if self.on_wire:
-            return decode_angles(values, b)
-        return (decode_register(values[0], b), decode_register(values[1], b),
-                decode_register(values[2], b))
 
     def label(self) -> str:
         return self.kind

@@ -31,7 +31,7 @@ reaching −100 % at zero), so the relative error is largest at low torque; the 
 lies above the ascending one (−37 % at 10 %, −20 % at 40 %, +9 % at 80 %: above the line only
 near the top). Below the command on both branches at low torque, as the paper reports for S5/S6.
 It is deliberately strong, as the paper's ("exaggerated effects of modelled hysteresis").
-``tools/figures_hysteresis.py`` draws it.
+``tools/report/figures_hysteresis.py`` draws it.
 
 ``hysteresis=False`` replaces step 3 by y = u (an ideal linear brake with the same maximum torque,
 coil lag and drag); ``ParticleBrake.ideal(params)`` also removes the lag and the drag, so the

@@ -3,7 +3,7 @@
 Examples::
 
     haptics hub &                                   # one terminal: the bus
-    haptics sim --scenario 2 --truth                # defaults to the hub (see driver/transport.py)
+    haptics sim --scenario 2 --truth                # defaults to the hub (see driver/bus/transport.py)
     haptics sim --interface virtual --channel x     # in-process only (useless from a shell)
     haptics sim --slcan --lockstep                  # prints the pty; the host opens it with
                                                     #   --interface slcan --channel /dev/pts/N
@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-from driver.rt import set_timer_slack
+from driver.bus.rt import set_timer_slack
 from estimator.scenario import ScenarioError, load_scenario_file
 
 from .clock import RealTimeClock
@@ -36,7 +36,7 @@ _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from driver.transport import add_bus_args  # the shell around the emulator; the nodes never see it
+    from driver.bus.transport import add_bus_args  # the shell around the emulator; the nodes never see it
 
     p = sub.add_parser("sim", help="run the device emulator on a CAN bus (or as an slcan pty)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -101,7 +101,7 @@ def _status(emu: Emulator, wall: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from driver.transport import BusOpenError, node_ids, open_bus
+    from driver.bus.transport import BusOpenError, node_ids, open_bus
 
     try:
         scn = _scenario(args)

@@ -35,8 +35,8 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
+from driver.bus.rt import idle_collect
 from driver.protocol import NodeIds, Truth, encode_truth
-from driver.rt import idle_collect
 from estimator.kinematics import WorkspaceError
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario, paper_scenarios

@@ -9,7 +9,7 @@ import can
 import pytest
 
 from driver import protocol as p
-from tools import busload
+from tools.buslog import busload
 
 rng = random.Random(7)
 

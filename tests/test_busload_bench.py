@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from tools import bench_bus, busload
+from tools.bench import bus as bench_bus
+from tools.buslog import busload
 
 
 def test_bench_bus_small() -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from driver.hub import Hub
+from driver.bus.hub import Hub
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}

@@ -10,8 +10,8 @@ from estimator.metrics import table3
 from estimator.observers import MomentumObserver, StillJointGuard
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
-from tools.runner import OBSERVERS as ESTIMATORS  # the paper's observers, ideal sensing
-from tools.runner import run_scenario
+from firmware_sim.offline import OBSERVERS as ESTIMATORS  # the paper's observers, ideal sensing
+from firmware_sim.offline import run_scenario
 
 S = paper_scenarios()
 

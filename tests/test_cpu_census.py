@@ -1,4 +1,4 @@
-"""tools/cpu_census.py: other threads' CPU time and runs, checked against the threads' own clocks."""
+"""tools/bench/cpu_census.py: other threads' CPU time and runs, checked against the threads' own clocks."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from tools import cpu_census
+from tools.bench import cpu_census
 
 pytestmark = pytest.mark.skipif(cpu_census.snapshot() is None,
                                 reason="needs Linux /proc/PID/task/TID/schedstat")

@@ -14,7 +14,7 @@ import can
 import numpy as np
 import pytest
 
-from driver import rt
+from driver.bus import rt
 from driver.client import NodeMissingError
 from driver.config import parse_config
 from driver.daemon import Daemon

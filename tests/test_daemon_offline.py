@@ -12,7 +12,7 @@ import pytest
 
 from estimator.metrics import table3
 from estimator.sensing import Sensing
-from tools.runner import run_scenario
+from firmware_sim.offline import run_scenario
 
 SENSING = Sensing("encoder_kalman", encoder_bits=14)
 KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")

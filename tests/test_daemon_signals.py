@@ -15,10 +15,10 @@ import can
 import numpy as np
 import pytest
 
-from driver.hub import Hub
+from driver.bus.hub import Hub
+from driver.bus.transport import open_bus
 from driver.protocol import NodeIds, decode_brake_cmd
 from driver.telemetry import load
-from driver.transport import open_bus
 from firmware_sim.emulator import Emulator
 
 ROOT = Path(__file__).resolve().parents[1]

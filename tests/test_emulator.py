@@ -290,7 +290,7 @@ def test_the_realtime_emulator_collects_garbage_after_each_send(buses) -> None:
     # the emulator must then collect gen 0 itself, in the slack after each sample's frames
     import gc
 
-    from driver.rt import GC_IDLE_THRESHOLD
+    from driver.bus.rt import GC_IDLE_THRESHOLD
 
     dev, host = buses
     ids = NodeIds()

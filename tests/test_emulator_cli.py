@@ -11,7 +11,7 @@ import time
 import can
 import pytest
 
-from driver.hub import Hub
+from driver.bus.hub import Hub
 from driver.protocol import BrakeCommand, NodeIds, decode_encoder, decode_truth, encode_brake_cmd
 from tools.cli import main
 

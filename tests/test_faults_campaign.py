@@ -1,5 +1,5 @@
 """The fault campaign (issue 6), the deterministic part: frame loss both ways and duplicates in
-lockstep (tools/bench_faults.py's link-aware lockstep), 10⁵ fuzzed frames, and the campaign's own
+lockstep (tools/bench/faults.py's link-aware lockstep), 10⁵ fuzzed frames, and the campaign's own
 oracles checked by hand. The real-time items are in test_faults_campaign_rt.py."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from driver.protocol import BrakeCommand, EncoderSample, Heartbeat, NodeIds, enc
 from driver.protocol import encode_heartbeat as enc_hb
 from firmware_sim.emulator import Emulator
 from firmware_sim.faults import FaultConfig, LinkFaults
-from tools.bench_faults import (
+from tools.bench.faults import (
     OUTCOMES,
     VERDICTS,
     CampaignInjector,

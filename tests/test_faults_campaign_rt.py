@@ -1,5 +1,5 @@
 """The fault campaign (issue 6) in real time: the device emulator in another process on the hub
-(tools/bench_faults.py's probed Device), the daemon here or as ``haptics daemon``. Counts are
+(tools/bench/faults.py's probed Device), the daemon here or as ``haptics daemon``. Counts are
 checked exactly against the device's and the daemon's own logs; times only loosely (this machine
 is shared and noisy: ``haptics bench faults`` reports the numbers)."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from tools.bench_faults import Spike, run_dup_delay, run_kill, run_reboot
+from tools.bench.faults import Spike, run_dup_delay, run_kill, run_reboot
 
 
 def test_duplicates_and_delay_spikes_are_counted_and_no_command_is_applied_twice() -> None:

@@ -194,7 +194,7 @@ def test_controller_cost_is_small():
 def test_bench_runs_and_reports_percentiles():
     from argparse import Namespace
 
-    from tools.bench_controller import run
+    from tools.bench.controller import run
 
     res = run(Namespace(calls=300, states=20, seed=1))
     c = res["controller"]

@@ -21,7 +21,7 @@ import pytest
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
-from tools.runner import run_scenario
+from firmware_sim.offline import run_scenario
 
 SENSING = Sensing("encoder_kalman", encoder_bits=14)
 ESTIMATOR = "momentum"

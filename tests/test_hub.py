@@ -11,7 +11,7 @@ import time
 import can
 import pytest
 
-from driver.hub import Hub, ensure_hub, hub_is_listening
+from driver.bus.hub import Hub, ensure_hub, hub_is_listening
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 FRAME_RE = re.compile(rb"< frame ([0-9A-F]{3}|[0-9A-F]{8}) (\d+)\.(\d{6}) ([0-9A-F]*) >")
@@ -164,8 +164,8 @@ def test_stock_client_round_trip_in_process(hub: Hub) -> None:
 
 
 def test_slow_reader_does_not_block_others(hub: Hub, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("driver.hub.MAX_OUTBUF", 256_000)
-    monkeypatch.setattr("driver.hub.CLIENT_SNDBUF", 8192)  # else the kernel buffers megabytes first
+    monkeypatch.setattr("driver.bus.hub.MAX_OUTBUF", 256_000)
+    monkeypatch.setattr("driver.bus.hub.CLIENT_SNDBUF", 8192)  # else the kernel buffers megabytes first
     sender, sleeper, reader = Raw(hub.port), Raw(hub.port, rcvbuf=4096), Raw(hub.port)
     for x in (sender, sleeper, reader):
         x.join()

@@ -9,7 +9,7 @@ import time
 import can
 import pytest
 
-from driver.hub import Hub
+from driver.bus.hub import Hub
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 

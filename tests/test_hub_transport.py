@@ -1,4 +1,4 @@
-"""driver.transport: bus selection from the command line, python-can's config, and the hub default."""
+"""driver.bus.transport: bus selection from the command line, python-can's config, and the hub default."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import time
 import can
 import pytest
 
-from driver import transport
-from driver.hub import Hub
+from driver.bus import transport
+from driver.bus.hub import Hub
 from driver.protocol import NodeIds
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 from estimator.params import PAPER
-from tools.figures_hysteresis import loop_data, plot_hysteresis_loop
+from tools.report.figures_hysteresis import loop_data, plot_hysteresis_loop
 
 
 def test_loop_data_shape():

@@ -15,10 +15,10 @@ from estimator.metrics import table3
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
+from firmware_sim.offline import run_scenario
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
-from tools.edge_bound import edge_bound
-from tools.runner import run_scenario
+from tools.report.edge_bound import edge_bound
 
 P0 = PAPER.without_gravity()
 S = paper_scenarios()

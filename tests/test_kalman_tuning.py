@@ -9,7 +9,7 @@ import pytest
 
 from estimator.kalman import TUNED_Q
 from estimator.sensing import Sensing
-from tools.bench_kalman import rate_errors, true_trajectories
+from tools.bench.kalman import rate_errors, true_trajectories
 from tools.cli import main
 
 

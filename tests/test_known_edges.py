@@ -1,4 +1,4 @@
-"""tools/known_edges.py: jkf told the edge times — the same filter until the change is visible,
+"""tools/report/known_edges.py: jkf told the edge times — the same filter until the change is visible,
 then better than jkf, never better than the indistinguishability bound."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import pytest
 from estimator.jump_kf import JumpKF
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
-from tools.edge_bound import edge_bound
-from tools.known_edges import KnownEdgeJKF, edge_samples, known_edge_run, means
-from tools.runner import run_scenario, scenario_params
+from firmware_sim.offline import run_scenario, scenario_params
+from tools.report.edge_bound import edge_bound
+from tools.report.known_edges import KnownEdgeJKF, edge_samples, known_edge_run, means
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_the_first_informative_sample_is_the_one_after_the_edge() -> None:
     edge, the next sample's are not (so reporting from the sample after the edge uses no future)."""
     from firmware_sim.operator import Operator
     from firmware_sim.plant import Plant
-    from tools.edge_bound import _frozen
+    from tools.report.edge_bound import _frozen
 
     scn = paper_scenarios()[1]
     params = scenario_params(scn)

@@ -5,7 +5,7 @@ import pytest
 from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Hand, paper_scenarios
-from tools.runner import run_scenario
+from firmware_sim.offline import run_scenario
 
 S = paper_scenarios()
 

@@ -1,4 +1,4 @@
-"""tools/rendering.py: the best displayable force and the rendering gap of a controlled run."""
+"""tools/report/rendering.py: the best displayable force and the rendering gap of a controlled run."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from estimator.dynamics import Dynamics
 from estimator.force_approx import STILL_EPS, admissible_box
 from estimator.kinematics import Kinematics
 from estimator.scenario import paper_scenarios
-from tools.rendering import best_and_displayed, rendering_gap_pct
-from tools.runner import run_scenario, scenario_params
+from firmware_sim.offline import run_scenario, scenario_params
+from tools.report.rendering import best_and_displayed, rendering_gap_pct
 
 S4 = paper_scenarios()[4].with_(duration=0.6)
 

@@ -93,7 +93,7 @@ def test_bench_loop_placement_defaults_fall_back_loudly_and_explicit_requests_fa
     import pytest
 
     from driver import rt
-    from tools.bench_loop import APART, SHARED, add_run_args, resolve_placement
+    from tools.bench.loop import APART, SHARED, add_run_args, resolve_placement
 
     p = argparse.ArgumentParser()
     add_run_args(p)
@@ -130,7 +130,7 @@ def test_bench_loop_placement_defaults_fall_back_loudly_and_explicit_requests_fa
 
 
 def test_bench_loop_places_the_children_as_each_placement_says(monkeypatch):
-    from tools.bench_loop import children
+    from tools.bench.loop import children
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})
     # apart, as before the option existed: off the loop's CPU, the emulator below the loop, the hub above
@@ -142,7 +142,7 @@ def test_bench_loop_places_the_children_as_each_placement_says(monkeypatch):
 
 
 def test_bench_loop_takes_the_emulators_last_status_line():
-    from tools.bench_loop import emulator_lateness
+    from tools.bench.loop import emulator_lateness
 
     out = ("t=   1.000 s  k=1000  late>0.1ms=2 late>0.5ms=1 max=0.7ms\n"
            "t=   2.000 s  k=2000  late>0.1ms=5 late>0.5ms=1 max=0.9ms\n"

@@ -8,9 +8,16 @@ from fractions import Fraction
 
 import pytest
 
-from driver.protocol import EncoderSample, counts_to_rad, decode_encoder, encode_encoder
+from driver.protocol import (
+    EncoderSample,
+    counts_to_rad,
+    decode_angles,
+    decode_encoder,
+    decode_wire,
+    encode_encoder,
+)
 from estimator.kalman import KalmanVelocity, tuned_q
-from estimator.sensing import STAGGERED, Sensing, decode_angles, decode_register, decode_wire
+from estimator.sensing import STAGGERED, Sensing, decode_register
 from firmware_sim.encoder_node import EncoderNode, quantise, staggered_offsets, to_wire
 
 
@@ -72,7 +79,7 @@ def test_staggered_offsets_match_the_encoder_node():
 
 
 def test_sensing_decode_equals_a_real_encoder_node_frame():
-    """Sensing.decode on the counts of an EncoderNode frame = the angle the host should see."""
+    """The host decode of an EncoderNode frame's counts = the angle the host should see."""
     s = Sensing("encoder_kalman", 14)
     node = EncoderNode(bits=14, offsets=s.offsets_rad, boot_samples=1)
     th = (0.1759, 2.2557, 1.5493)
@@ -80,7 +87,7 @@ def test_sensing_decode_equals_a_real_encoder_node_frame():
     enc = [d for i, d in frames if i == node.ids.encoder]
     counts = decode_encoder(enc[0]).counts
     lsb = 2 * math.pi / 2**14
-    for j, a in enumerate(s.decode(counts)):
+    for j, a in enumerate(decode_angles(counts, 14)):
         assert abs(a - (th[j] + s.offsets_rad[j])) <= lsb / 2 + 1e-12
 
 
@@ -89,7 +96,6 @@ def test_velocity_filter_from_sensing():
     kf = Sensing("encoder_kalman", 12).velocity_filter(1e-3)
     assert isinstance(kf, KalmanVelocity) and kf.q == tuned_q(12) and kf.bits == 12
     assert Sensing("encoder_kalman", 14, q=9.0).velocity_filter(2e-3).q == 9.0
-    assert not Sensing("encoder_kalman", 24).on_wire and Sensing("encoder_kalman", 16).on_wire
 
 
 @pytest.mark.parametrize("kw,match", [

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-import tools.runner as runner
+import firmware_sim.offline as runner
 from estimator.control_step import ControlStep
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios

@@ -12,12 +12,12 @@ import pytest
 
 from driver.config import parse_config
 from driver.daemon import build_step
+from driver.protocol import decode_wire
 from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation
 from estimator.scenario import paper_scenarios
-from estimator.sensing import decode_wire
 from firmware_sim.encoder_node import quantise, to_wire
-from tools.runner import host_brake_map, observer_for, scenario_params
+from firmware_sim.offline import host_brake_map, observer_for, scenario_params
 
 CONFIGS = {
     "momentum, S3 profile": {"scene": {"type": "profile", "scenario": 3}},

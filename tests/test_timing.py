@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from driver import rt
+from driver.bus import rt
 from driver.timing import LoopTiming, format_table, hist_percentile, status_line
 
 
@@ -74,7 +74,7 @@ def test_bad_period_is_refused() -> None:
 
 
 def test_machine_floor_probe_uses_the_daemon_definitions():
-    from tools.machine_floor import probe
+    from tools.bench.machine_floor import probe
 
     out = probe(0.3, work_us=50.0)
     assert 150 <= out["cycles"] <= 301  # a 1 kHz grid for 0.3 s (stalls may re-anchor it)
@@ -86,7 +86,7 @@ def test_machine_floor_probe_uses_the_daemon_definitions():
 
 
 def test_chain_floor_probe_receives_a_1khz_sender_in_another_process():
-    from tools.machine_floor import chain_probe
+    from tools.bench.machine_floor import chain_probe
 
     out = chain_probe(0.4)
     # every deadline's line arrives, as its own period or counted as missed (several in one read)
@@ -96,7 +96,7 @@ def test_chain_floor_probe_receives_a_1khz_sender_in_another_process():
 
 
 def test_chain_floor_probe_shared_runs_the_sender_on_the_receivers_cpu():
-    from tools.machine_floor import chain_probe
+    from tools.bench.machine_floor import chain_probe
 
     cpu = max(os.sched_getaffinity(0))
     before = os.sched_getaffinity(0), os.sched_getscheduler(0)

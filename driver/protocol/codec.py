@@ -48,6 +48,7 @@ WATCHDOG_OK, WATCHDOG_EXPIRED, WATCHDOG_WAITING = 0, 1, 2
 
 WIRE_COUNTS_PER_REV = 65536
 RAD_PER_COUNT = 2.0 * math.pi / WIRE_COUNTS_PER_REV
+WIRE_BITS = 16  # the wire unit is 1/65536 rev: encoders of up to 16 bits/rev fit
 CURRENT_LSB = 0.0001  # A per bit (the DBC factor; keep the literal so results match cantools bit for bit)
 CURRENT_CMD_MAX = 2.0  # A, DBC maximum of BRK_Current*
 FORCE_LSB = 0.001  # N per bit
@@ -198,6 +199,22 @@ def rad_to_counts(theta: float, bits: int = 14) -> int:
 
 def counts_to_rad(counts: int) -> float:
     return counts * RAD_PER_COUNT
+
+
+def decode_wire(counts: int, bits: int) -> float:
+    """One signed wire value of a ``bits``-per-revolution encoder → angle [rad], half-count corrected.
+
+    The encoder node floors (register q = ⌊(θ + offset)/LSB⌋), so q·LSB lies in
+    (θ + offset − LSB, θ + offset]; adding half a count back centres the error in (−LSB/2, LSB/2]
+    (zero mean) instead of a −LSB/2 bias. This is the host's decode, the same in the offline runner."""
+    if not 1 <= bits <= WIRE_BITS:
+        raise ValueError(f"wire decode: encoder resolution must be 1..{WIRE_BITS} bits, got {bits!r}")
+    return counts * RAD_PER_COUNT + math.pi / (1 << bits)
+
+
+def decode_angles(counts: tuple[int, int, int], bits: int) -> tuple[float, float, float]:
+    """The three wire values of one ENCODER frame → joint angles [rad] (half-count corrected)."""
+    return (decode_wire(counts[0], bits), decode_wire(counts[1], bits), decode_wire(counts[2], bits))
 
 
 def counter_is_fresh(last: int | None, new: int) -> bool:

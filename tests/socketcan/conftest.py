@@ -1,7 +1,7 @@
 """Fixtures for the `socketcan` tests: buses on the real SocketCAN channel (vcan0 by default).
 
 The marker's skip (no SocketCAN here) lives in tests/conftest.py; these fixtures only run when the
-channel works. Every bus is opened through the project's transport (``driver.transport.open_bus``),
+channel works. Every bus is opened through the project's transport (``driver.bus.transport.open_bus``),
 the path users take with ``--interface socketcan --channel vcan0``. The HIL kit's fixtures
 (``hil_device``, ``hil_daemon``, plugin tools.hil) use the socketcan transport here, whatever the
 session's ``--hil-interface`` says: ``hil_options`` is overridden for this directory.
@@ -16,7 +16,7 @@ from pathlib import Path
 import can
 import pytest
 
-from driver.transport import open_bus
+from driver.bus.transport import open_bus
 from tools.hil.device import HilOptions
 
 ROOT = Path(__file__).resolve().parents[2]

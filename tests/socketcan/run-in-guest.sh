@@ -37,7 +37,7 @@ fi
 t1=$(date +%s)
 
 export NUMBA_CPU_NAME=generic  # host and guest then share one cache entry per kernel
-"$PY" -m tools.warmup || fail "numba warm-up on the host failed"
+"$PY" -m tools.cli.warmup || fail "numba warm-up on the host failed"
 t2=$(date +%s)
 
 # Collect on the host (fast) which files hold marked tests; the guest then imports only those

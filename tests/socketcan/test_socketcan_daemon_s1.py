@@ -2,7 +2,7 @@
 HIL kit's ``hil_daemon`` fixture on the socketcan transport) reproduces the offline runner's numbers
 with the same sensing (14-bit staggered encoders, host decode, Kalman velocity).
 
-The offline run (tools.runner.run_scenario) has no bus at all, so agreement sample by sample shows
+The offline run (firmware_sim.offline.run_scenario) has no bus at all, so agreement sample by sample shows
 that the kernel's CAN stack, python-can's socketcan backend and the wire codec add nothing. (S1 is
 free motion: the brake node's boot phase and the 0.1 mA current steps do not matter.)
 """
@@ -15,7 +15,7 @@ import pytest
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
-from tools.runner import run_scenario
+from firmware_sim.offline import run_scenario
 
 pytestmark = pytest.mark.socketcan
 

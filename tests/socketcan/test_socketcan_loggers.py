@@ -92,7 +92,7 @@ def parse_printed(lines: list[str]) -> list[tuple[int, bytes]]:
 @pytest.fixture(scope="module")
 def recorded(channel: str, subprocess_env: dict, tmp_path_factory) -> dict:
     """One lockstep run with both loggers attached; returns what was sent and what they recorded."""
-    from driver.transport import open_bus
+    from driver.bus.transport import open_bus
 
     out = tmp_path_factory.mktemp("socketcan_log") / "run.log"
     root = Path(__file__).resolve().parents[2]

@@ -4,7 +4,7 @@ The daemon (``driver.daemon.Daemon``) runs in this process on the device's host 
 configuration a scenario implies: its ``profile`` scene (desired force, observer gains, gravity),
 the chosen observer, and the host velocity filter of the given sensing
 (``Sensing.velocity_filter``) — the same filter the offline runner builds for that sensing, so a
-lockstep run through the bus and ``tools.runner.run_scenario(scn, observer, sensing=...)`` see the
+lockstep run through the bus and ``firmware_sim.offline.run_scenario(scn, observer, sensing=...)`` see the
 same samples. In lockstep the daemon's timer fallback and stale limit are pushed out to the
 lockstep timeout (the device never advances alone, so nothing is late).
 """

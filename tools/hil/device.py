@@ -4,7 +4,7 @@ Three transports (``HilOptions.interface``):
 
 * ``virtual`` — python-can's in-process ``virtual`` bus; the emulator runs in a thread of this
   process (the fastest, the default);
-* ``hub`` — a private hub (``driver.hub.Hub`` on a free 127.0.0.1 port); the host joins it with
+* ``hub`` — a private hub (``driver.bus.hub.Hub`` on a free 127.0.0.1 port); the host joins it with
   python-can's ``socketcand`` client and the emulator runs in ANOTHER process (``haptics sim``);
 * ``socketcan`` — a real SocketCAN channel (``vcan0`` unless told otherwise); the emulator runs in a
   thread of this process on its own socket. :func:`socketcan_unavailable` says why it cannot be
@@ -41,7 +41,7 @@ import can
 import numpy as np
 
 from driver.client import DeviceClient
-from driver.protocol import NodeIds
+from driver.protocol import WIRE_BITS, NodeIds
 from estimator.scenario import Scenario, load_scenario_file
 from estimator.sensing import STAGGERED, Sensing
 from firmware_sim.emulator import Emulator, resolve_scenario
@@ -149,7 +149,7 @@ class HilDevice:
         if sensing.ideal:
             raise ValueError("a HIL device senses with its encoders: use Sensing('encoder_kalman', ...), "
                              "not ideal sensing (that exists only offline)")
-        if not sensing.on_wire:
+        if sensing.encoder_bits > WIRE_BITS:
             raise ValueError(f"encoder_bits={sensing.encoder_bits} does not fit the wire (at most 16 bits)")
         self.lockstep = bool(lockstep)
         self.truth_frames = bool(truth_frames)
@@ -204,7 +204,7 @@ class HilDevice:
             reason = socketcan_unavailable(chan)
             if reason is not None:
                 raise HilUnavailable(reason)
-            from driver.transport import open_bus
+            from driver.bus.transport import open_bus
 
             ids = self.ids
             self.host_bus = open_bus(None, interface="socketcan", channel=chan,
@@ -212,8 +212,8 @@ class HilDevice:
             self.device_bus = open_bus(None, interface="socketcan", channel=chan,
                                        can_filters=[{"can_id": ids.brake_cmd, "can_mask": 0x7FF}])
         else:
-            from driver.hub import DEFAULT_CHANNEL, Hub
-            from driver.transport import open_bus
+            from driver.bus.hub import DEFAULT_CHANNEL, Hub
+            from driver.bus.transport import open_bus
 
             self.hub = Hub(port=0, channel=opts.channel or DEFAULT_CHANNEL).start()
             self.host_bus = open_bus(None, interface="socketcand", port=self.hub.port,

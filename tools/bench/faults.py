@@ -1,6 +1,6 @@
 """``haptics bench faults``: the fault campaign of issue 6, every item measured and reported.
 
-JSON (``--json PATH``; figures with ``--plots DIR``, tools/figures_faults.py)::
+JSON (``--json PATH``; figures with ``--plots DIR``, tools/bench/faults_figures.py)::
 
     {"loss": [{"rate", "mean_direction_error_deg", ...}], "kill_to_zero_ms", "reboot_resync_ms",
      "fuzzed_frames", "crashes": 0, + the details of each item}
@@ -68,7 +68,7 @@ from driver.protocol import (
 from firmware_sim.clock import LockstepClock
 from firmware_sim.faults import FaultConfig, FaultInjector, LinkFaults, RebootFaults
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 IDS = NodeIds()
 RATES = (0.0, 0.01, 0.05, 0.10)
 VERDICTS = ("ok", "ignored", "dlc", "checksum", "range", "stale")
@@ -259,7 +259,7 @@ class DeviceProbe:
 def _device_process(conn, go, stop, live, port: int, scenario, faults: FaultConfig | None, spikes: tuple,
                     duration: float, boot_samples: int) -> None:
     """Child process: the emulator in real time on the hub, probed; sends its logs back at the end."""
-    from driver.transport import open_bus
+    from driver.bus.transport import open_bus
     from firmware_sim.emulator import Emulator
 
     bus = ProbeBus(open_bus(interface="socketcand", port=port))
@@ -459,7 +459,7 @@ def offline_reference(scenario: int = 2, observer: str = "momentum") -> dict:
     """The offline runner's Table 3 numbers with the same sensing (no bus, no loss)."""
     from estimator.scenario import paper_scenarios
     from estimator.sensing import Sensing
-    from tools.runner import run_scenario
+    from firmware_sim.offline import run_scenario
 
     scn = paper_scenarios()[scenario]
     r = run_scenario(scn, observer, sensing=Sensing("encoder_kalman", encoder_bits=14))
@@ -484,9 +484,9 @@ def _daemon_probe(daemon) -> Callable[[], tuple]:
 
 def _probed_daemon(port: int, scenario: int):
     """(ProbeBus, Daemon) on the hub at ``port`` rendering ``scenario``, its sends probed."""
+    from driver.bus.transport import open_bus
     from driver.config import parse_config
     from driver.daemon import Daemon
-    from driver.transport import open_bus
 
     dcfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
                          "loop": {"status_every": 0.0}, "device": {"heartbeat_timeout": 10.0}})
@@ -1060,7 +1060,7 @@ def run(args) -> dict:
         "loadavg_after": os.getloadavg(),
     }
     if args.plots:
-        from tools.figures_faults import write_all
+        from tools.bench.faults_figures import write_all
 
         paths = write_all(args.plots, loss=[r for r in loss if "_t" in r], offline=offline,
                           kill=kill if "_runs" in kill else None,

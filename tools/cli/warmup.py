@@ -1,4 +1,4 @@
-"""Compile every numba kernel once, in one process: ``python -m tools.warmup``.
+"""Compile every numba kernel once, in one process: ``python -m tools.cli.warmup``.
 
 numba writes its on-disk cache next to the sources the first time a kernel runs. Doing that once,
 before tests or tools start several processes at the same time, avoids the cost in every process
@@ -17,7 +17,7 @@ def main() -> int:
     from estimator.jump_kf import RULES
     from estimator.scenario import paper_scenarios
     from estimator.sensing import Sensing
-    from tools.runner import run_scenario, scenario_params
+    from firmware_sim.offline import run_scenario, scenario_params
 
     S = paper_scenarios()
     short = {k: s.with_(duration=0.03) for k, s in S.items()}

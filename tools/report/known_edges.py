@@ -11,7 +11,7 @@ detector is off during those samples and on everywhere else. It knows when, not 
 
 It is not causal (it is given the schedule of the user's input), but it is not a bound either: a
 filter with a better model of the quantised counts could extract more from the same samples
-(tools/edge_bound.py gives the bound: the samples whose counts are those of the world without the
+(tools/report/edge_bound.py gives the bound: the samples whose counts are those of the world without the
 edge). What it shows is what detection costs this filter, and what is left when detection is
 free. Its first corrections come from one or two samples, so they are large and noisy: a
 direction nearer random than the old force's (which flatters the mean direction error) and a
@@ -31,7 +31,7 @@ from estimator.jump_kf import STEADY_SCALE, JumpKF, JumpKFState, _correct
 from estimator.metrics import direction_error_deg, table3
 from estimator.scenario import Scenario, paper_scenarios
 from estimator.sensing import Sensing
-from tools.runner import RunResult, run_scenario, scenario_params
+from firmware_sim.offline import RunResult, run_scenario, scenario_params
 
 WINDOW = 6  # samples after an edge at which the known-time correction is committed
 

@@ -32,15 +32,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from driver.bus.hub import DEFAULT_PORT, hub_is_listening
+from driver.bus.transport import open_bus
 from driver.config import parse_config
 from driver.daemon import Daemon
-from driver.hub import DEFAULT_PORT, hub_is_listening
-from driver.transport import open_bus
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios
-from tools.children import stop_child
+from tools.cli.children import stop_child
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
 
 
@@ -127,7 +127,7 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
            "samples_with_truth": int(ok.sum())}
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in KEYS}
-    from tools.figures import plot_bus_run
+    from tools.report.figures import plot_bus_run
 
     plot_bus_run(t, F_true, F_hat, tel["F_d"][ok], scn, observer, out / f"scenario_{sid}.png")
     return row

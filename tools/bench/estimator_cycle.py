@@ -22,7 +22,7 @@ from estimator.observers import make_observer
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
-from tools.bench_kalman import _percentiles
+from tools.bench.kalman import _percentiles
 
 BUDGET_P99_US = 100.0
 
@@ -52,7 +52,7 @@ def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[
 
 
 def run(args) -> dict:
-    from tools.runner import encoder_reading, run_scenario
+    from firmware_sim.offline import encoder_reading, run_scenario
 
     steps = max(100, int(args.steps))
     scn = paper_scenarios()[1]

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-from driver.transport import BusOpenError, add_bus_args, open_bus
+from driver.bus.transport import BusOpenError, add_bus_args, open_bus
 
 FORMATS = (".asc", ".blf", ".log", ".csv")
 ROTATING_FORMATS = (".asc", ".blf", ".log", ".csv", ".txt")

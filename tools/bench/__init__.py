@@ -16,14 +16,14 @@ from pathlib import Path
 
 #: bench name -> (module:function, one-line help)
 BENCHES = {
-    "bus": ("tools.bench_bus:run", "hub round trip and throughput, CAN bus load (schedule and capture)"),
-    "offline": ("tools.bench_offline:run", "offline pipeline (plant + observers [+ brakes + controller])"),
-    "controller": ("tools.bench_controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
+    "bus": ("tools.bench.bus:run", "hub round trip and throughput, CAN bus load (schedule and capture)"),
+    "offline": ("tools.bench.offline:run", "offline pipeline (plant + observers [+ brakes + controller])"),
+    "controller": ("tools.bench.controller:run", "force-approximation controller, per-call cost (≤ 50 µs)"),
     "brake": ("firmware_sim.brake:bench_brake", "Preisach brake and host compensator, µs per 1 ms sample"),
-    "kalman": ("tools.bench_kalman:run", "Kalman velocity filter vs filterpy per cycle; --tune: the q rule"),
-    "estimator": ("tools.bench_estimator:run", "jkf, jkf_rate estimators per cycle (≤ 100 µs p99)"),
-    "loop": ("tools.bench_loop:run", "control daemon in real time vs the emulator in another process"),
-    "faults": ("tools.bench_faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
+    "kalman": ("tools.bench.kalman:run", "Kalman velocity filter vs filterpy per cycle; --tune: the q rule"),
+    "estimator": ("tools.bench.estimator_cycle:run", "jkf, jkf_rate estimators per cycle (≤ 100 µs p99)"),
+    "loop": ("tools.bench.loop:run", "control daemon in real time vs the emulator in another process"),
+    "faults": ("tools.bench.faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
 }
 
 

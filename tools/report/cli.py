@@ -14,9 +14,9 @@ impedance), what a handle force sensor would read.
 Scenarios with a desired force (S3–S6) run the force-approximation controller on the observer's
 estimate; ``controller_output_error_pct`` is 100·mean‖F_out(F̂) − F_out(F_in)‖ / mean‖F_out(F_in)‖,
 the controller's output with the estimate vs with the true force on the same state;
-``rendering_gap_pct`` (JSON only, tools/rendering.py) is how far the force the brakes actually
+``rendering_gap_pct`` (JSON only, tools/report/rendering.py) is how far the force the brakes actually
 displayed was from the controller's output on the TRUE state and user torque.
-``bound`` (JSON ``edge_bound``) is the indistinguishability bound of that run (tools/edge_bound.py):
+``bound`` (JSON ``edge_bound``) is the indistinguishability bound of that run (tools/report/edge_bound.py):
 the mean direction error no causal estimator can beat, from the samples after each force edge
 during which the encoder counts equal those of the world without the edge. Scenarios with
 brake hysteresis (S5, S6) get a second set of rows with the host's identified Preisach inverse
@@ -38,9 +38,9 @@ from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
-from tools.edge_bound import edge_bound
-from tools.rendering import rendering_gap_pct
-from tools.runner import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
+from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
+from tools.report.edge_bound import edge_bound
+from tools.report.rendering import rendering_gap_pct
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
 SENSING_CHOICES = ("ideal", "encoder_kalman", "all")
@@ -282,7 +282,7 @@ def run(args) -> int:
         path.write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {path}")
     if args.plots:
-        from tools.figures import plot_control_run, plot_observer_run
+        from tools.report.figures import plot_control_run, plot_observer_run
 
         out = Path(args.plots)
         out.mkdir(parents=True, exist_ok=True)
@@ -295,7 +295,7 @@ def run(args) -> int:
                 f = plot_observer_run(res_list, out / name)
             print(f"wrote {f}")
         if any(s.hysteresis for s in scenarios):
-            from tools.figures_hysteresis import plot_hysteresis_loop
+            from tools.report.figures_hysteresis import plot_hysteresis_loop
 
             print(f"wrote {plot_hysteresis_loop(out / 'hysteresis_loop.png')}")
     return 0

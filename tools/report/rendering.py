@@ -21,7 +21,7 @@ import numpy as np
 from estimator.dynamics import Dynamics
 from estimator.force_approx import ForceApproximation, displayed_force, output_error_pct
 from estimator.kinematics import Kinematics
-from tools.runner import RunResult, scenario_params
+from firmware_sim.offline import RunResult, scenario_params
 
 
 def best_and_displayed(res: RunResult) -> tuple[np.ndarray, np.ndarray]:

@@ -13,15 +13,15 @@ import sys
 
 #: subcommand name -> module that implements it
 SUBCOMMANDS = {
-    "report": "tools.report",
+    "report": "tools.report.cli",
     "bench": "tools.bench",
-    "hub": "driver.hub",
-    "log": "tools.canlog",
-    "decode": "tools.decode",
+    "hub": "driver.bus.hub",
+    "log": "tools.buslog.log",
+    "decode": "tools.buslog.decode",
     "sim": "firmware_sim.cli_sim",
-    "daemon": "tools.cli_daemon",
-    "demo": "tools.demo",
-    "known-edges": "tools.known_edges",
+    "daemon": "tools.cli.daemon",
+    "demo": "tools.cli.demo",
+    "known-edges": "tools.report.known_edges",
 }
 
 

@@ -11,7 +11,7 @@ and reports the daemon's timing statistics (driver/timing.py)::
 
 Targets on the 2-core development VM: compute p99 ≤ 200 µs, jitter p99 ≤ 100 µs, overruns
 ≤ 0.1 % (goals 150 µs, 50 µs, 0.01 %). First, ``--floor`` seconds of the machine-floor probe
-(tools/machine_floor.py: a do-nothing 1 kHz loop with a 50 µs workload, same definitions, and the
+(tools/bench/machine_floor.py: a do-nothing 1 kHz loop with a 50 µs workload, same definitions, and the
 stalls a busy loop sees) go into ``"machine_floor"``: when the floor itself misses a target
 (``"machine_floor_meets_targets": false``), no program on this machine can meet it at that time.
 Then ``--floor`` seconds of the two-process chain floor (``chain_probe``: a do-nothing sender
@@ -20,7 +20,7 @@ the daemon and the emulator are) go into ``"chain_floor"``: the least period jit
 from a device in another process right now (``"chain_floor_meets_jitter_target"``).
 ``"steal_pct"`` is each CPU's share of time the hypervisor took away meanwhile (``/proc/stat``).
 ``"other_threads"`` names the threads outside the bench's own processes that took the most CPU
-during the daemon's run (tools/cpu_census.py): placed apart on 2 vCPUs, each of their wake-ups
+during the daemon's run (tools/bench/cpu_census.py): placed apart on 2 vCPUs, each of their wake-ups
 preempts one of ours. The jitter is what the daemon sees: the emulator's wall-clock lateness
 plus the TCP hop(s) through the hub plus the daemon's wake-up, so it measures
 the whole chain, and a loaded machine shows up in it first — hence the load average in the output.
@@ -46,10 +46,10 @@ import sys
 import time
 from pathlib import Path
 
-from tools import cpu_census
-from tools.children import stop_child
+from tools.bench import cpu_census
+from tools.cli.children import stop_child
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 #: placement defaults, each measured on the 2-vCPU VM (README, bench loop)
@@ -88,7 +88,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    f"idles; {APART['sim_spin']:g} apart; 0: block)")
     p.add_argument("--floor", type=float, default=5.0, metavar="S",
                    help="seconds of each machine-floor probe run first (one process, then two: "
-                   "tools/machine_floor.py; 0: skip)")
+                   "tools/bench/machine_floor.py; 0: skip)")
     p.add_argument("--telemetry", metavar="PATH", help="also write the daemon's telemetry here")
     p.add_argument("--log-can", metavar="FILE",
                    help="also record the bus, as `haptics daemon --log-can` does (a `haptics log` child)")
@@ -108,7 +108,7 @@ def _default_cpu() -> int:
 def _spawn(args: list[str], rt_priority: int = 0, cpus: set[int] | None = None) -> subprocess.Popen:
     """A ``haptics`` child at SCHED_FIFO ``rt_priority`` (0: normal priority, whatever this
     process runs at), on ``cpus`` if given."""
-    from driver.rt import set_fifo
+    from driver.bus.rt import set_fifo
 
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -134,7 +134,7 @@ def children(placement: str, cpu: int | None, prio: int) -> dict:
     shared: both on the loop's CPU, the emulator at normal priority (a FIFO spinner would starve
     the loop's CPU), the hub one above the loop (it only forwards, then blocks). apart: both off
     the loop's CPU, the emulator one below the loop, the hub one above (when the loop has FIFO)."""
-    from driver.rt import companion_cpus
+    from driver.bus.rt import companion_cpus
 
     shared = placement == "shared"
     cpus = companion_cpus(cpu, shared)
@@ -149,7 +149,7 @@ def resolve_placement(args: argparse.Namespace, cpu: int | None) -> tuple[str, d
     daemon that blocks (``--spin 0``): a spinning daemon at FIFO would starve the emulator on its
     CPU. Raises SystemExit naming the reason for a bad ``--cpu``/``--rt-priority`` or for an
     explicit ``--placement shared`` that cannot be had."""
-    from driver.rt import fifo_refusal
+    from driver.bus.rt import fifo_refusal
 
     if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
         raise SystemExit(f"haptics bench loop: --rt-priority must be 0..99 (0: off), got {args.rt_priority}")
@@ -206,9 +206,9 @@ def _meets(t: dict) -> bool:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from driver.bus.transport import open_bus
     from driver.config import parse_config
     from driver.daemon import Daemon
-    from driver.transport import open_bus
 
     load_before = os.getloadavg()
     floor = None
@@ -224,7 +224,7 @@ def run(args: argparse.Namespace) -> dict:
              "spinning emulator's time slice (measured: 7 % of frames missed)")
     kids = children(placement, cpu, prio)
     if args.floor > 0:  # the same machine, the same minute, nothing else running yet
-        from tools.machine_floor import chain_probe, probe
+        from tools.bench.machine_floor import chain_probe, probe
 
         _say(f"bench loop: machine floor, one process ({args.floor:g} s)")
         floor = probe(args.floor)
@@ -258,7 +258,7 @@ def run(args: argparse.Namespace) -> dict:
                           "--scenario", str(args.scenario),
                           "--duration", str(args.duration + 60.0), "--status-every", "1"],
                          kids["sim_prio"], kids["sim_cpus"])
-            from driver.hub import hub_is_listening
+            from driver.bus.hub import hub_is_listening
 
             end = time.monotonic() + 30.0
             while not hub_is_listening(port, timeout=0.2):
@@ -268,7 +268,7 @@ def run(args: argparse.Namespace) -> dict:
         bus = open_bus(interface="socketcand", port=port)
         recorders = []
         if args.log_can:  # as `haptics daemon --log-can` does it on the hub: a child process
-            from tools.cli_daemon import LogProcess
+            from tools.cli.daemon import LogProcess
 
             recorders.append(LogProcess(["--interface", "socketcand", "--port", str(port)], args.log_can))
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, status=None, owns_bus=True,

@@ -13,7 +13,7 @@ bench itself, both peers on python-can's stock ``socketcand`` client with ``tcp_
 - Bus load: the protocol's steady-state schedule (DBC cycle times, worst-case bit stuffing) with and
   without the debug TRUTH frame, and measured on a capture: the peer plays the schedule for
   ``--capture-s`` seconds with real codec payloads, the bench records it to a .blf with python-can's
-  Logger and :func:`tools.busload.measured_load_file` measures it.
+  Logger and :func:`tools.buslog.busload.measured_load_file` measures it.
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ from pathlib import Path
 import can
 
 from driver import protocol as p
-from driver.transport import open_bus
-from tools import busload
+from driver.bus.transport import open_bus
+from tools.buslog import busload
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ECHO_ID, ECHO_REPLY_ID, BURST_CMD_ID, SCHEDULE_CMD_ID = 0x7F0, 0x7F1, 0x7F2, 0x7F3
 QUIT_ID, DONE_ID, BURST_ID = 0x7F4, 0x6F4, 0x300
 
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> dict:
     burst = getattr(args, "burst", 20000)
     capture_s = getattr(args, "capture_s", 1.0)
     hub, port = _start_hub()
-    peer_proc = subprocess.Popen([sys.executable, "-u", "-m", "tools.bench_bus", "--peer", str(port)],
+    peer_proc = subprocess.Popen([sys.executable, "-u", "-m", "tools.bench.bus", "--peer", str(port)],
                                  cwd=ROOT, stdout=subprocess.PIPE, text=True)
     bus = None
     try:

@@ -38,7 +38,7 @@ def _percentiles(ns: list[int]) -> dict:
 
 def true_trajectories() -> dict:
     """Scenario id → (θ, θ̇) arrays of an ideal-sensing run (momentum observer)."""
-    from tools.runner import run_scenario
+    from firmware_sim.offline import run_scenario
 
     out = {}
     for sid, scn in paper_scenarios().items():
@@ -49,7 +49,7 @@ def true_trajectories() -> dict:
 
 def rate_errors(traj: dict, sensing: Sensing) -> dict:
     """Scenario id → RMS(θ̂̇ − θ̇) / RMS(θ̇) with this sensing's encoder and filter."""
-    from tools.runner import encoder_reading
+    from firmware_sim.offline import encoder_reading
 
     read = encoder_reading(sensing)
     out = {}
@@ -112,7 +112,7 @@ def _time_control_step(velocity, thetas: list[tuple], dt: float, rates: list[tup
 
 
 def run(args) -> dict:
-    from tools.runner import encoder_reading, run_scenario
+    from firmware_sim.offline import encoder_reading, run_scenario
 
     bits_list = [int(b) for b in str(args.bits).split(",")]
     steps = max(100, int(args.steps))

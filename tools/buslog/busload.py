@@ -13,7 +13,8 @@ included) and counts the stuff bits of one concrete frame; tests check the two a
 The schedule comes from the DBC's ``GenMsgCycleTime`` attributes (the single source of truth); the
 simulator-only TRUTH frame is counted only when asked for (``truth=True``).
 
-``python -m tools.busload [LOG ...] [--bitrate B] [--devices N]`` prints the schedule and measured loads.
+``python -m tools.buslog.busload [LOG ...] [--bitrate B] [--devices N]`` prints the schedule and
+measured loads.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ def measured_load_file(path: str | Path, bitrate: int = BITRATE) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.busload", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m tools.buslog.busload", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="*", metavar="LOG", help="captured logs to measure")
     ap.add_argument("--bitrate", type=int, default=BITRATE)

@@ -37,13 +37,13 @@ class CanRecorder:
     Logger fed by a Notifier on a second connection to the bus.
 
     A second connection sees the bus as any other node does: the device's frames and the daemon's
-    own commands, in bus order. The writer is ``haptics log``'s (tools/canlog.py). On stop it keeps
+    own commands, in bus order. The writer is ``haptics log``'s (tools/buslog/log.py). On stop it keeps
     recording until the bus has been quiet for ``drain`` s (max 2 s), so the final zero-current
     commands are in the file, then flushes and closes it.
     """
 
     def __init__(self, bus: can.BusABC, path: str | Path, drain: float = 0.1) -> None:
-        from tools.canlog import Counter, _writer
+        from tools.buslog.log import Counter, _writer
 
         self.bus = bus
         self.path = Path(path)
@@ -124,7 +124,7 @@ def _bus_argv(args: argparse.Namespace) -> list[str]:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from driver.transport import add_bus_args
+    from driver.bus.transport import add_bus_args
 
     p = sub.add_parser("daemon", help="run the 1 kHz control loop (Kalman velocity, observer, controller)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -161,10 +161,10 @@ def _config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from driver.bus.transport import BusOpenError, bus_config, open_bus
     from driver.client import FirmwareError, NodeMissingError
     from driver.config import ConfigError
     from driver.daemon import Daemon
-    from driver.transport import BusOpenError, bus_config, open_bus
 
     err = sys.stderr
     try:
@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     recorders = []
     try:
         if args.log_can:
-            from tools.canlog import _writer
+            from tools.buslog.log import _writer
 
             _writer(Path(args.log_can), 0).stop()  # a bad suffix fails here, with canlog's message
             iface = bus_config(args).get("interface")

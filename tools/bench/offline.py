@@ -15,7 +15,7 @@ from __future__ import annotations
 import statistics
 
 from estimator.scenario import paper_scenarios
-from tools.runner import ESTIMATORS, identified_host_model, run_scenario, scenario_params
+from firmware_sim.offline import ESTIMATORS, identified_host_model, run_scenario, scenario_params
 
 
 def add_run_args(p) -> None:

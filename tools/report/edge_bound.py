@@ -20,9 +20,9 @@ import copy
 import numpy as np
 
 from estimator.metrics import direction_error_deg, valid_mask
+from firmware_sim.offline import RunResult, encoder_reading, scenario_params
 from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
-from tools.runner import RunResult, encoder_reading, scenario_params
 
 HORIZON = 100  # samples followed after an edge (far more than any delay seen)
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import can
 import cantools
 
+from driver.bus.transport import parse_int
 from driver.protocol import DBC_PATH, NodeIds, crc8_j1850
-from driver.transport import parse_int
 
 
 def add_parser(sub) -> None:

@@ -22,8 +22,11 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from driver.timing import LoopTiming
+
+ROOT = Path(__file__).resolve().parents[2]
 
 _LINE = b"< frame 101 1700000000.000000 0011223344 >"
 
@@ -93,7 +96,7 @@ def probe(duration: float = 5.0, period: float = 1e-3, work_us: float = 50.0, sp
 def _send_child(port: int, duration: float, cpu: int | None, shared: bool = False) -> None:
     """The sender: one line per 1 ms deadline, busy-waiting to each (runs in the child), on
     ``cpu`` itself (``shared``) or on the other CPUs."""
-    from driver.rt import companion_cpus
+    from driver.bus.rt import companion_cpus
 
     cpus = companion_cpus(cpu, shared)
     if cpus:
@@ -121,7 +124,7 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
     As ``haptics bench loop`` places its two processes: apart (default), the sender on the other
     CPUs and this process busy-polling; ``shared``, the sender on ``cpu`` too and this process
     blocking in ``recv`` at SCHED_FIFO ``rt_priority`` (0: normal priority), so each line preempts it.
-    The receiver is prepared as the daemon's loop is (``driver.rt.apply``) and put back after."""
+    The receiver is prepared as the daemon's loop is (``driver.bus.rt.apply``) and put back after."""
     from driver import rt
 
     timing = LoopTiming(1e-3)
@@ -134,13 +137,13 @@ def chain_probe(duration: float = 5.0, cpu: int | None = None, shared: bool = Fa
             ls.listen(1)
             ls.settimeout(30.0)
             child = subprocess.Popen([sys.executable, "-c",
-                                      "import sys; from tools.machine_floor import _send_child; "
+                                      "import sys; from tools.bench.machine_floor import _send_child; "
                                       "_send_child(int(sys.argv[1]), float(sys.argv[2]), "
                                       "None if sys.argv[3] == '-' else int(sys.argv[3]), sys.argv[4] == '1')",
                                       str(ls.getsockname()[1]), str(duration),
                                       "-" if cpu is None else str(cpu), "1" if shared else "0"],
                                      stdout=subprocess.PIPE, text=True,
-                                     cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                                     cwd=ROOT)
             conn, _ = ls.accept()
         # the daemon's own preparation (a refusal warns and runs on), undone below
         st = rt.apply(rt_priority if shared and rt_priority else None, cpu, freeze=False)

@@ -1,0 +1,194 @@
+"""Offline runner: the plant (truth) and the host's ControlStep, sample by sample, no bus.
+
+The same ControlStep the daemon runs; only the shell differs. Each sample k:
+measure θ, θ̇ (and the true hand force, the "force sensor") → ControlStep → the brake node's
+model turns the current command into torque magnitudes → integrate the plant over one period.
+Scenarios with no desired force (S1, S2) run in free motion: no controller, brakes released.
+
+Sensing (``estimator.sensing.Sensing``): ideal by default (true θ, θ̇, as the paper). With
+``encoder_kalman`` the host sees what the bus delivers — the plant's θ quantised by the encoder
+node's own function (floor, staggered mounting offsets), put in the wire unit, decoded by the
+host's decode — and no θ̇: ControlStep estimates it with the Kalman velocity filter.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from driver.protocol import WIRE_BITS, decode_angles
+from estimator import mat3
+from estimator.control_step import ControlStep, Measurement
+from estimator.force_approx import ForceApproximation
+from estimator.hysteresis import LinearBrakeMap, calibrate
+from estimator.jump_kf import RULES
+from estimator.observers import make_observer
+from estimator.params import PAPER, DeviceParams
+from estimator.scenario import Scenario
+from estimator.sensing import Sensing, decode_register
+from firmware_sim.brake import ParticleBrake, brake_for_scenario
+from firmware_sim.brake_node import CommandedBrake
+from firmware_sim.encoder_node import quantise, to_wire
+from firmware_sim.operator import Operator
+from firmware_sim.plant import Plant
+
+#: the paper's observers (fed θ̇: true, or from the Kalman velocity filter) and the model-based
+#: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
+OBSERVERS = ("ndo", "ndo_best", "momentum")
+ESTIMATORS = (*OBSERVERS, *RULES)
+ZERO3 = (0.0, 0.0, 0.0)
+KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
+        "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat", "u_brake")
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    estimator: str
+    gain: float
+    t: np.ndarray
+    x: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    F_true: np.ndarray  # hand force on the handle [N]
+    F_hat: np.ndarray  # its estimate [N]
+    tau_true: np.ndarray  # J⁻ᵀ F_true [N·m]
+    tau_hat: np.ndarray
+    F_d: np.ndarray  # desired device force [N]
+    tau_cmd: np.ndarray  # brake torque the host asked for (signed) [N·m]
+    tau_expected: np.ndarray  # brake torque the host's brake model expects (signed) [N·m]
+    tau_brake: np.ndarray  # brake torque the plant applied [N·m]
+    F_disp: np.ndarray  # controller output Jᵀτ with the input it used [N]
+    F_disp_true: np.ndarray  # controller output on the same state with the true force [N]
+    wall_s: float
+    controlled: bool = False
+    user_force: str = "observer"
+    compensated: bool = False
+    sensing: Sensing = Sensing()
+    theta_dot_hat: np.ndarray | None = None  # the rate the host used (= theta_dot when ideal)
+    u_brake: np.ndarray | None = None  # brake torque magnitudes the plant received [N·m] (0: free)
+
+    @property
+    def realtime_factor(self) -> float:
+        return float(self.scenario.duration / self.wall_s)
+
+
+def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int = 24):
+    """The estimator's observer; ``bits``: the encoder resolution a joint-state estimator
+    (``jkf``, ``jkf_rate``, ``jkf_brake``: estimator.jump_kf) is built for (24: ideal angles)."""
+    g = scn.observer
+    if estimator == "ndo":
+        return make_observer("ndo", g.ndo_gain, params.c_d)
+    if estimator == "ndo_best":
+        return make_observer("ndo", g.ndo_best_gain, params.c_d)
+    if estimator == "momentum":
+        return make_observer("momentum", g.momentum_gain, params.c_d)
+    if estimator in RULES:
+        return RULES[estimator](params.c_d, bits, scn.dt)
+    raise ValueError(f"unknown estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
+
+
+def scenario_params(scn: Scenario, base: DeviceParams = PAPER) -> DeviceParams:
+    return base if scn.gravity else base.without_gravity()
+
+
+@functools.lru_cache(maxsize=4)
+def identified_host_model(params: DeviceParams, n: int = 24):
+    """(model, report): the host's own Preisach model and coil lag, identified (NNLS) from
+    current sweeps run on the emulated brake — never read from the simulator's parameters."""
+    return calibrate(ParticleBrake(params, hysteresis=True), params, n=n)
+
+
+def host_brake_map(scn: Scenario, params: DeviceParams, compensated: bool, dt: float):
+    if compensated:
+        return identified_host_model(params)[0].compensator(dt)
+    return LinearBrakeMap(params)
+
+
+def encoder_reading(sensing: Sensing) -> Callable[[tuple], tuple]:
+    """True θ → the angles the host decodes, exactly as on the bus: the encoder node's quantiser
+    (floor, mounting offsets), its wire conversion, then the host decode (half-count corrected).
+    Above 16 bits (offline-only "noise-free" checks) the register value is decoded directly."""
+    b, (o0, o1, o2) = sensing.encoder_bits, sensing.offsets_rad
+    if b <= WIRE_BITS:
+        return lambda th: decode_angles((to_wire(quantise(th[0], b, o0), b),
+                                         to_wire(quantise(th[1], b, o1), b),
+                                         to_wire(quantise(th[2], b, o2), b)), b)
+    return lambda th: (decode_register(quantise(th[0], b, o0), b), decode_register(quantise(th[1], b, o1), b),
+                       decode_register(quantise(th[2], b, o2), b))
+
+
+def run_scenario(
+    scn: Scenario,
+    estimator: str = "momentum",
+    params: DeviceParams | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    observer=None,
+    user_force: str = "observer",
+    compensated: bool = False,
+    sensing: Sensing | None = None,
+) -> RunResult:
+    params = params or scenario_params(scn)
+    sensing = sensing or Sensing()
+    obs = observer or observer_for(scn, estimator, params, 24 if sensing.ideal else sensing.encoder_bits)
+    dt = scn.dt
+    n = int(round(scn.duration / dt))  # samples at t = 0, dt, …, duration − dt
+    plant = Plant(params, scn.start, substeps=scn.plant_substeps)
+    hand = scn.hand
+    op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
+    controlled = not scn.desired.is_zero
+    # a joint-state estimator (observer with rate(), e.g. the augmented Kalman filter) estimates θ̇ itself
+    velocity = None if hasattr(obs, "rate") else sensing.velocity_filter(dt)
+    read = None if sensing.ideal else encoder_reading(sensing)
+    if controlled:
+        step = ControlStep(params, obs, dt=dt, velocity=velocity,
+                           controller=ForceApproximation(params, dt=dt),
+                           brake_map=host_brake_map(scn, params, compensated, dt),
+                           user_force=user_force)
+        # the brake as the commands reach it through the brake node (boot, wire resolution)
+        brake = CommandedBrake(brake_for_scenario(scn.hysteresis, params))
+    else:
+        step = ControlStep(params, obs, dt=dt, velocity=velocity)
+        brake = None
+
+    rows: list[tuple] = []
+    append = rows.append
+    theta, qd = plant.joint_state()
+    meas0 = Measurement(0.0, theta, qd) if read is None else Measurement(0.0, read(theta))
+    state = step.initial_state(meas0, scn.start)
+    desired = scn.desired
+    every = max(1, n // 100)
+    wall0 = time.perf_counter()
+    for k in range(n):
+        t = k * dt
+        ps = plant.state
+        theta, qd = plant.joint_state()
+        F_true = op.force(t, ps.x, ps.xdot)
+        if read is None:
+            meas = Measurement(t, theta, qd, F_true)
+        else:  # encoder counts only: no true θ̇ on the host side
+            meas = Measurement(t, read(theta), None, F_true)
+        state, cmd, tel = step.step(state, meas, desired(t))
+        tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
+        if brake is not None:
+            u = brake.step(cmd.current, dt)
+            plant.step_brakes(dt, op, u)
+        else:
+            u = ZERO3
+            plant.step(dt, op)
+        F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
+        append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
+                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
+        if progress is not None and k % every == 0:
+            progress(k, n)
+    wall = time.perf_counter() - wall0
+    if progress is not None:
+        progress(n, n)
+    arr = np.array(rows, dtype=float)  # (n, len(KEYS), 3)
+    out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
+    return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
+                     user_force=user_force, compensated=compensated, sensing=sensing, **out)
