@@ -1,5 +1,5 @@
 """The fault campaign (issue 6), the deterministic part: frame loss both ways and duplicates in
-lockstep (tools/bench/faults.py's link-aware lockstep), 10⁵ fuzzed frames, and the campaign's own
+lockstep (tools/bench/faults/harness.py's link-aware lockstep), 10⁵ fuzzed frames, and the campaign's own
 oracles checked by hand. The real-time items are in test_faults_campaign_rt.py."""
 
 from __future__ import annotations
@@ -17,25 +17,10 @@ from driver.protocol import BrakeCommand, EncoderSample, Heartbeat, NodeIds, enc
 from driver.protocol import encode_heartbeat as enc_hb
 from firmware_sim.emulator import Emulator
 from firmware_sim.faults import FaultConfig, LinkFaults
-from tools.bench.faults import (
-    OUTCOMES,
-    VERDICTS,
-    CampaignInjector,
-    DeviceProbe,
-    LinkAwareLockstep,
-    ProbeBus,
-    _daemon_probe,
-    _stop_when,
-    encoder_sequence,
-    expected_outcome,
-    fuzz_frames,
-    map_commands,
-    offline_reference,
-    run_fuzz_bus,
-    run_fuzz_direct,
-    run_loss,
-    stale_by_sequence,
-)
+from tools.bench.faults.dup_delay import _daemon_probe, encoder_sequence, map_commands, stale_by_sequence
+from tools.bench.faults.fuzz import OUTCOMES, expected_outcome, fuzz_frames, run_fuzz_bus, run_fuzz_direct
+from tools.bench.faults.harness import VERDICTS, CampaignInjector, DeviceProbe, LinkAwareLockstep, ProbeBus
+from tools.bench.faults.loss import _stop_when, offline_reference, run_loss
 
 IDS = NodeIds()
 _chan = itertools.count()

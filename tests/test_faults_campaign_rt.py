@@ -1,5 +1,5 @@
 """The fault campaign (issue 6) in real time: the device emulator in another process on the hub
-(tools/bench/faults.py's probed Device), the daemon here or as ``haptics daemon``. Counts are
+(tools/bench/faults/harness.py's probed Device), the daemon here or as ``haptics daemon``. Counts are
 checked exactly against the device's and the daemon's own logs; times only loosely (this machine
 is shared and noisy: ``haptics bench faults`` reports the numbers)."""
 
@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import pytest
 
-from tools.bench.faults import Spike, run_dup_delay, run_kill, run_reboot
+from tools.bench.faults.dup_delay import run_dup_delay
+from tools.bench.faults.harness import Spike
+from tools.bench.faults.kill import run_kill
+from tools.bench.faults.reboot import run_reboot
 
 
 def test_duplicates_and_delay_spikes_are_counted_and_no_command_is_applied_twice() -> None:

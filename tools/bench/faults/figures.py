@@ -1,6 +1,6 @@
-"""Figures of the fault campaign (``haptics bench faults --plots DIR``), from tools/bench/faults.py's
-results: estimate error vs frame loss, the watchdog after SIGKILL, the resynchronisation after a
-reboot, and the encoder stream under duplicates and delay spikes."""
+"""Figures of the fault campaign (``haptics bench faults --plots DIR``), from the campaign's
+results (:mod:`tools.bench.faults`): estimate error vs frame loss, the watchdog after SIGKILL, the
+resynchronisation after a reboot, and the encoder stream under duplicates and delay spikes."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def plot_kill(path: str | Path, kill: dict, window_ms: tuple[float, float] = (-3
 
 def plot_reboot(path: str | Path, reboot: dict, window_ms: tuple[float, float] = (-10.0, 40.0)) -> Path:
     """Frames the brake node got around a reboot (t = 0) and what it made of them."""
-    from tools.bench.faults import VERDICTS
+    from tools.bench.faults.harness import VERDICTS
 
     plt = _plt()
     t0 = reboot["_t_reboot"]
@@ -110,7 +110,7 @@ def plot_reboot(path: str | Path, reboot: dict, window_ms: tuple[float, float] =
 
 def plot_spikes(path: str | Path, dup: dict) -> Path:
     """Each ENCODER frame on the bus: how many samples behind the newest one it is (0: in time)."""
-    from tools.bench.faults import stale_by_sequence
+    from tools.bench.faults.dup_delay import stale_by_sequence
 
     plt = _plt()
     seq = np.asarray(dup["_enc_seq"], dtype=float)
