@@ -21,15 +21,15 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from estimator.force_approx import NORMAL_WEIGHT
-from estimator.jump_kf import RULES
-from estimator.observers import make_observer as _make_observer
 from estimator.params import PAPER, DeviceParams
-from estimator.scenario import ObserverGains, Scenario, ScenarioError, load_scenario_file, paper_scenarios
+from estimator.registry import JOINT_STATE, NAMES, default_gain, make_estimator, spec
+from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.scenes import ProfileScene, Sphere, Viscous, Wall
 
 
@@ -37,8 +37,8 @@ class ConfigError(ValueError):
     """A daemon configuration key or value is invalid; the message names the key."""
 
 
-JKF_KINDS = tuple(RULES)  # estimator/jump_kf.py: fixed rules, no gain
-OBSERVERS = ("ndo", "ndo_best", "momentum", *JKF_KINDS)
+JKF_KINDS = JOINT_STATE  # estimator/jump_kf.py: fixed rules, no gain
+OBSERVERS = NAMES  # estimator.registry
 FILTERS = ("kalman", "difference")
 SCENES = ("none", "profile", "wall", "sphere", "viscous")
 _SCENE_KEYS = {
@@ -48,16 +48,6 @@ _SCENE_KEYS = {
     "sphere": {"center", "radius", "inside", "normal_weight", "margin", "damping"},
     "viscous": {"b"},
 }
-_SECTIONS = {
-    "device": {"node_base", "encoder_bits", "firmware", "heartbeat_timeout", "gravity"},
-    "loop": {"dt", "stale_limit", "frame_timeout", "budget", "status_every", "rt_priority", "cpu", "spin"},
-    "velocity": {"filter", "q"},
-    "observer": {"kind", "gain"},
-    "scene": {"type"} | set().union(*_SCENE_KEYS.values()),
-    "telemetry": {"path", "capacity", "every"},
-}
-
-
 @dataclass(frozen=True)
 class DaemonConfig:
     # [device]
@@ -113,13 +103,13 @@ class DaemonConfig:
         return base if gravity else base.without_gravity()
 
     def gain(self) -> float:
-        if self.observer in JKF_KINDS:  # fixed rules, no gain: report the rule's input scale
-            return RULES[self.observer](self.params().c_d, self.encoder_bits, self.dt).gain
+        """The observer's gain; a fixed rule reports its input scale."""
+        if not spec(self.observer).has_gain:
+            return make_estimator(self.observer, self.params(), bits=self.encoder_bits, dt=self.dt).gain
         if self.observer_gain is not None:
             return self.observer_gain
         scn = self.scenario
-        g = scn.observer if scn is not None else ObserverGains()
-        return {"ndo": g.ndo_gain, "ndo_best": g.ndo_best_gain, "momentum": g.momentum_gain}[self.observer]
+        return default_gain(self.observer, scn.observer if scn is not None else None)  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------- value checks
@@ -159,6 +149,75 @@ def _bool(v: Any, key: str) -> bool:
     if not isinstance(v, bool):
         raise _fail(key, "true or false", v)
     return v
+
+
+def _node_base(v: Any, key: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0x7F0 or v % 0x10:
+        raise _fail(key, "a multiple of 0x10 in 0x000..0x7F0", v)
+    return v
+
+
+def _firmware(v: Any, key: str) -> tuple[int, int, int]:
+    if (not isinstance(v, list) or len(v) != 3
+            or not all(isinstance(e, int) and not isinstance(e, bool) and 0 <= e <= 255 for e in v)):
+        raise _fail(key, "[major, minor, patch], integers 0..255", v)
+    return tuple(v)  # type: ignore[return-value]
+
+
+def _telemetry_path(v: Any, key: str) -> str:
+    if not isinstance(v, str) or Path(v).suffix.lower() not in (".npz", ".csv"):
+        raise _fail(key, "a file name ending in .npz or .csv", v)
+    return v
+
+
+def _positive(v: Any, key: str) -> float:
+    return _number(v, key, positive=True)
+
+
+def _nonneg(v: Any, key: str) -> float:
+    return _number(v, key, nonneg=True)
+
+
+@dataclass(frozen=True)
+class Key:
+    """One config key: where it is, the DaemonConfig field it sets and how its value is checked
+    (``parse(value, "section.key") -> value``, raising ConfigError naming the key)."""
+
+    section: str
+    name: str
+    field: str
+    parse: Callable[[Any, str], Any]
+
+
+#: every key of every section but [scene] (whose keys depend on its type: _SCENE_KEYS); the one
+#: place a key is declared (its default is the DaemonConfig field's)
+KEYS: tuple[Key, ...] = (
+    Key("device", "node_base", "node_base", _node_base),
+    Key("device", "encoder_bits", "encoder_bits", lambda v, k: _integer(v, k, 1, 16, " (bits/rev)")),
+    Key("device", "firmware", "firmware", _firmware),
+    Key("device", "heartbeat_timeout", "heartbeat_timeout", _positive),
+    Key("device", "gravity", "gravity", lambda v, k: _bool(v, k)),
+    Key("loop", "dt", "dt", _positive),
+    Key("loop", "stale_limit", "stale_limit", _positive),
+    Key("loop", "frame_timeout", "frame_timeout", _positive),
+    Key("loop", "budget", "budget", _positive),
+    Key("loop", "status_every", "status_every", _nonneg),
+    Key("loop", "spin", "spin", _nonneg),
+    Key("loop", "rt_priority", "rt_priority", lambda v, k: _integer(v, k, 0, 99, " (0: off)")),
+    Key("loop", "cpu", "cpu", lambda v, k: _integer(v, k, 0, 4095, " (a CPU number)")),
+    Key("velocity", "filter", "velocity_filter", lambda v, k: _choice(v, k, FILTERS)),
+    Key("velocity", "q", "velocity_q", _positive),
+    Key("observer", "kind", "observer", lambda v, k: _choice(v, k, OBSERVERS)),
+    Key("observer", "gain", "observer_gain", _positive),
+    Key("telemetry", "path", "telemetry_path", _telemetry_path),
+    Key("telemetry", "capacity", "telemetry_capacity", lambda v, k: _integer(v, k, 64, 1 << 24, " (rows)")),
+    Key("telemetry", "every", "telemetry_every", _positive),
+)
+_SECTIONS: dict[str, set[str]] = {}
+for _k in KEYS:
+    _SECTIONS.setdefault(_k.section, set()).add(_k.name)
+_SECTIONS["scene"] = {"type"} | set().union(*_SCENE_KEYS.values())
+_SECTIONS = {s: _SECTIONS[s] for s in ("device", "loop", "velocity", "observer", "scene", "telemetry")}
 
 
 def _section(doc: dict, name: str) -> dict:
@@ -241,37 +300,12 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         raise ConfigError(f"config key '{bad[0]}' is unknown: expected one of the sections "
                           + ", ".join(f"[{s}]" for s in _SECTIONS))
     kw: dict[str, Any] = {"source": source}
-    d = _section(doc, "device")
-    if "node_base" in d:
-        v = d["node_base"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0x7F0 or v % 0x10:
-            raise _fail("device.node_base", "a multiple of 0x10 in 0x000..0x7F0", v)
-        kw["node_base"] = v
-    if "encoder_bits" in d:
-        kw["encoder_bits"] = _integer(d["encoder_bits"], "device.encoder_bits", 1, 16, " (bits/rev)")
-    if "firmware" in d:
-        fw = d["firmware"]
-        if (not isinstance(fw, list) or len(fw) != 3
-                or not all(isinstance(e, int) and not isinstance(e, bool) and 0 <= e <= 255 for e in fw)):
-            raise _fail("device.firmware", "[major, minor, patch], integers 0..255", fw)
-        kw["firmware"] = tuple(fw)
-    if "heartbeat_timeout" in d:
-        kw["heartbeat_timeout"] = _number(d["heartbeat_timeout"], "device.heartbeat_timeout", positive=True)
-    if "gravity" in d:
-        kw["gravity"] = _bool(d["gravity"], "device.gravity")
-
-    lp = _section(doc, "loop")
-    for k in ("dt", "stale_limit", "frame_timeout", "budget"):
-        if k in lp:
-            kw[k] = _number(lp[k], f"loop.{k}", positive=True)
-    if "status_every" in lp:
-        kw["status_every"] = _number(lp["status_every"], "loop.status_every", nonneg=True)
-    if "spin" in lp:
-        kw["spin"] = _number(lp["spin"], "loop.spin", nonneg=True)
-    if "rt_priority" in lp:
-        kw["rt_priority"] = _integer(lp["rt_priority"], "loop.rt_priority", 0, 99, " (0: off)")
-    if "cpu" in lp:
-        kw["cpu"] = _integer(lp["cpu"], "loop.cpu", 0, 4095, " (a CPU number)")
+    secs = {name: _section(doc, name) for name in _SECTIONS}
+    for key in KEYS:
+        sec = secs[key.section]
+        if key.name in sec:
+            kw[key.field] = key.parse(sec[key.name], f"{key.section}.{key.name}")
+    # checks across keys
     dt = kw.get("dt", DaemonConfig.dt)
     if kw.get("stale_limit", DaemonConfig.stale_limit) < dt:
         raise _fail("loop.stale_limit", f"at least one period (loop.dt = {dt} s)", kw.get("stale_limit"))
@@ -279,34 +313,10 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         raise _fail("loop.spin", f"less than one period (loop.dt = {dt} s)", kw.get("spin"))
     if kw.get("frame_timeout", DaemonConfig.frame_timeout) < dt:
         raise _fail("loop.frame_timeout", f"at least one period (loop.dt = {dt} s)", kw.get("frame_timeout"))
-
-    v = _section(doc, "velocity")
-    if "filter" in v:
-        kw["velocity_filter"] = _choice(v["filter"], "velocity.filter", FILTERS)
-    if "q" in v:
-        kw["velocity_q"] = _number(v["q"], "velocity.q", positive=True)
-
-    o = _section(doc, "observer")
-    if "kind" in o:
-        kw["observer"] = _choice(o["kind"], "observer.kind", OBSERVERS)
-    if "gain" in o:
-        if kw.get("observer") in JKF_KINDS:
-            raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (its noise rule "
-                              "is fixed, estimator/jump_kf.py); remove the key")
-        kw["observer_gain"] = _number(o["gain"], "observer.gain", positive=True)
-
-    kw["scene"] = _scene(_section(doc, "scene"))
-
-    t = _section(doc, "telemetry")
-    if "path" in t:
-        p = t["path"]
-        if not isinstance(p, str) or Path(p).suffix.lower() not in (".npz", ".csv"):
-            raise _fail("telemetry.path", "a file name ending in .npz or .csv", p)
-        kw["telemetry_path"] = p
-    if "capacity" in t:
-        kw["telemetry_capacity"] = _integer(t["capacity"], "telemetry.capacity", 64, 1 << 24, " (rows)")
-    if "every" in t:
-        kw["telemetry_every"] = _number(t["every"], "telemetry.every", positive=True)
+    if "observer_gain" in kw and not spec(kw.get("observer", DaemonConfig.observer)).has_gain:
+        raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (its noise rule "
+                          "is fixed, estimator/jump_kf.py); remove the key")
+    kw["scene"] = _scene(secs["scene"])
     return DaemonConfig(**kw)
 
 
@@ -347,12 +357,11 @@ def make_scene(cfg: DaemonConfig):
 
 
 def make_observer(cfg: DaemonConfig, params: DeviceParams):
-    """The configured observer; ``jkf``/``jkf_rate``/``jkf_brake`` are joint-state estimators built for
-    the device's encoder resolution (they estimate θ̇ themselves: no velocity filter then)."""
-    if cfg.observer in RULES:
-        return RULES[cfg.observer](params.c_d, cfg.encoder_bits, cfg.dt)
-    kind = "ndo" if cfg.observer == "ndo_best" else cfg.observer
-    return _make_observer(kind, cfg.gain(), params.c_d)
+    """The configured observer (estimator.registry); ``jkf``/``jkf_rate``/``jkf_brake`` are
+    joint-state estimators built for the device's encoder resolution (they estimate θ̇
+    themselves: no velocity filter then)."""
+    gain = cfg.gain() if spec(cfg.observer).has_gain else None
+    return make_estimator(cfg.observer, params, bits=cfg.encoder_bits, dt=cfg.dt, gain=gain)
 
 
 class FiniteDifference:

@@ -60,9 +60,8 @@ from driver.telemetry import (
     offsets,
 )
 from driver.timing import LoopTiming, format_table, status_line
+from estimator.assembly import build_step as assemble
 from estimator.control_step import ControlStep, Measurement
-from estimator.force_approx import ForceApproximation
-from estimator.hysteresis import LinearBrakeMap
 from estimator.params import HOME
 
 log = logging.getLogger("driver.daemon")
@@ -82,16 +81,12 @@ def _stdout(line: str) -> None:
 
 
 def build_step(cfg: DaemonConfig, velocity=None) -> ControlStep:
-    """The ControlStep the config describes (what the offline runner builds for the same scenario)."""
+    """The ControlStep the config describes: ``estimator.assembly.build_step``, the offline runner's
+    assembly too, with the config's estimator, velocity filter and scene."""
     params = cfg.params()
-    obs = make_observer(cfg, params)
-    vel = make_velocity(cfg) if velocity is None else velocity
-    if hasattr(obs, "rate"):  # a joint-state estimator (jkf) estimates θ̇ from the angles itself
-        vel = None
-    if not cfg.controlled:
-        return ControlStep(params, obs, dt=cfg.dt, velocity=vel)
-    return ControlStep(params, obs, dt=cfg.dt, velocity=vel, controller=ForceApproximation(params, dt=cfg.dt),
-                       scene=make_scene(cfg), brake_map=LinearBrakeMap(params))
+    return assemble(params, make_observer(cfg, params), dt=cfg.dt,
+                    velocity=make_velocity(cfg) if velocity is None else velocity,
+                    controlled=cfg.controlled, scene=make_scene(cfg))
 
 
 class Daemon:

@@ -4,8 +4,8 @@
 clock and no bus, and every input it depends on is in its arguments. Stages, in order:
 
 1. velocity — ideal (the measurement carries θ̇, as in the paper), a velocity filter, or — with a
-   joint-state estimator as the observer (one that has ``rate(state)``, e.g. the augmented Kalman
-   filter) — that estimator's previous rate; it then updates θ̇ itself in stage 4;
+   joint-state estimator as the observer (``observers.JointStateEstimator``, e.g. the augmented
+   Kalman filter) — that estimator's previous rate; it then updates θ̇ itself in stage 4;
 2. kinematics — Newton FK warm-started from the previous pose, J(x);
 3. model terms — M, C θ̇, G (``estimator.dynamics``);
 4. observer — τ̂_in from (θ, θ̇, τ_a), F̂ = Jᵀ τ̂; τ_a is the brake torque the host commanded
@@ -16,26 +16,26 @@ clock and no bus, and every input it depends on is in its arguments. Stages, in 
    handle force-sensor reading carried by the measurement (the paper's baseline). When the
    measurement carries a force reading, the controller is also run with the *other* input on the
    same state, so the cost of replacing the sensor by the estimate is in the telemetry. A
-   joint-state estimator that says which joints' direction it is not sure of (``sign_doubt``,
-   ``jkf_brake``) has those brakes released, for both inputs (a controller with a ``free``
-   argument re-optimises the others, a user's own controller gets those joints zeroed);
+   joint-state estimator that says which joints' direction it is not sure of
+   (``observers.DirectionDoubt``, ``jkf_brake``) has those brakes released, for both inputs (a
+   :class:`ReleasingController` re-optimises the others, any other controller, e.g. a user's own
+   function, gets those joints zeroed);
 6. brake map — torque magnitudes → coil currents (linear, or a stateful hysteresis inverse).
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, Protocol, runtime_checkable
 
 from . import mat3
 from .dynamics import Dynamics
 from .force_approx import STILL_EPS
 from .kinematics import Kinematics, WorkspaceError
-from .observers import Observer, StillJointGuard
+from .observers import BrakeAwareEstimator, DirectionDoubt, JointStateEstimator, Observer, StillJointGuard
 from .params import HOME, DeviceParams
 
-ZERO3: mat3.Vec3 = (0.0, 0.0, 0.0)
+ZERO3 = mat3.ZERO3
 
 
 class Measurement(NamedTuple):
@@ -75,23 +75,41 @@ class Telemetry(NamedTuple):
     F_disp_alt: mat3.Vec3 | None = None  # the same with the other user-force input [N]
 
 
-#: controller(terms, F_user, F_d, tau_user, S[, free=]) -> signed brake torque (estimator.force_approx;
-#: ``free``: joints to release, passed only to a controller that takes it by keyword)
+#: controller(terms, F_user, F_d, tau_user, S) -> signed brake torque (estimator.force_approx)
 Controller = Callable[..., mat3.Vec3]
 #: scene(t, x, ẋ, F_user) -> (F_d, S) (estimator.scenes)
 Scene = Callable[..., tuple]
-#: velocity filter: init(theta) -> state; step(state, theta, dt) -> (state, theta_dot)
-#: brake map: init() -> state; step(state, torque magnitudes) -> (state, currents)
 USER_FORCE = ("observer", "sensor")
 
 
-def _takes_free(controller: Callable) -> bool:
-    """Whether a controller accepts ``free=`` (joints to hold at zero torque)."""
-    try:
-        p = inspect.signature(controller).parameters.get("free")
-    except (TypeError, ValueError):  # a callable without a signature: zero its output instead
-        return False
-    return p is not None and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+@runtime_checkable
+class ReleasingController(Protocol):
+    """A controller that can hold given joints at zero torque and re-optimise the others
+    (``ForceApproximation``); any other controller gets those joints' torque zeroed afterwards."""
+
+    releases_joints: bool
+
+    def __call__(self, terms, F_user: mat3.Vec3, F_d: mat3.Vec3, tau_user: mat3.Vec3, S=None, *,
+                 free: tuple[bool, bool, bool] | None = None) -> mat3.Vec3: ...
+
+
+class VelocityFilter(Protocol):
+    """θ̇ from the encoder angles (``estimator.kalman.KalmanVelocity``)."""
+
+    def init(self, theta: mat3.Vec3) -> tuple: ...
+
+    def step(self, state: tuple, theta: mat3.Vec3, dt: float) -> tuple[tuple, mat3.Vec3]: ...
+
+
+class BrakeMap(Protocol):
+    """Brake torque magnitudes → coil currents, and the torque the host's brake model then expects
+    (``estimator.hysteresis``: linear, or a stateful hysteresis inverse)."""
+
+    def init(self) -> object: ...
+
+    def step(self, state: object, magnitudes: mat3.Vec3) -> tuple[object, mat3.Vec3]: ...
+
+    def torque(self, state: object) -> mat3.Vec3: ...
 
 
 class ControlStep:
@@ -102,10 +120,10 @@ class ControlStep:
         params: DeviceParams,
         observer: Observer,
         dt: float = 1e-3,
-        velocity=None,
+        velocity: VelocityFilter | None = None,
         controller: Controller | None = None,
         scene: Scene | None = None,
-        brake_map=None,
+        brake_map: BrakeMap | None = None,
         user_force: str = "observer",
     ) -> None:
         if user_force not in USER_FORCE:
@@ -113,24 +131,27 @@ class ControlStep:
         self.params = params
         self.kin = Kinematics(params)
         self.dyn = Dynamics(params, self.kin)
-        #: the observer signs the brake torques itself (estimator.jump_kf ``jkf_brake``): it is
-        #: given their magnitudes (and tells the guard which joints it takes as held)
-        self.brakes_in_model = bool(getattr(observer, "brakes_in_model", False))
+        # the estimator's optional abilities (estimator.observers), looked up once:
+        #: it estimates θ̇ itself from the angles (no velocity filter)
+        self.joint_state = isinstance(observer, JointStateEstimator)
+        #: it signs the brake torques itself (``jkf_brake``): it is given their magnitudes (and
+        #: tells the guard which joints it takes as held)
+        self.brakes_in_model = isinstance(observer, BrakeAwareEstimator)
+        if self.joint_state and velocity is not None:
+            raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
+        self.estimator = observer
         # with a controller the brakes can hold joints still: guard the unobservable joints
         self.observer = StillJointGuard(observer, STILL_EPS) if controller is not None else observer
         self.dt = float(dt)
         self.velocity = velocity
         self.controller = controller
         #: the controller can hold joints at zero torque itself (ForceApproximation's ``free``)
-        self._takes_free = controller is not None and _takes_free(controller)
+        self._takes_free = isinstance(controller, ReleasingController) and bool(controller.releases_joints)
         self.scene = scene
         self.brake_map = brake_map
         self.user_force = user_force
-        #: the observer estimates the joint rates itself (from the angles and the model)
-        self.joint_state = hasattr(observer, "rate")
-        self._doubt = getattr(self.observer, "sign_doubt", None) if self.joint_state else None
-        if self.joint_state and velocity is not None:
-            raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
+        self._doubt = (self.observer.sign_doubt
+                       if self.joint_state and isinstance(observer, DirectionDoubt) else None)
 
     def _rates(self, vel, meas: Measurement, obs=None,
                h: float | None = None) -> tuple[tuple | None, mat3.Vec3]:

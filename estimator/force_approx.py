@@ -227,6 +227,9 @@ class ForceApproximation:
     root (flat 3×3, ``surface_weight``); None is the unweighted least squares.
     """
 
+    #: it re-optimises the other joints when some are released (control_step.ReleasingController)
+    releases_joints = True
+
     def __init__(self, params: DeviceParams, eps: float = STILL_EPS, dt: float = DT,
                  acc_eps: float | None = None) -> None:
         tmax = float(params.brake_max_torque)

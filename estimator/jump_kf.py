@@ -348,9 +348,11 @@ BRAKE_ACCEL = 50.0
 class JumpKF:
     """Joint angle, rate and user torque from encoder angles, with change detection (module docstring)."""
 
+    brakes_in_model = False  # the kernel's flag: tau_a is signed torque (BrakeAwareJumpKF: magnitudes)
+
     def __init__(self, c_d: float, dt: float = 1e-3, bits: int = 14, f_u: float = 5.0,
                  tau_u: float = 3e-5, a_m: float = MODEL_ACCEL, alpha: float = 1e-4, window: int = 12,
-                 order: int = 1, space: str = "task", brakes_in_model: bool = False) -> None:
+                 order: int = 1, space: str = "task") -> None:
         if space not in ("task", "joint"):
             raise ValueError(f"JumpKF: space must be 'task' or 'joint', got {space!r}")
         self.space = space
@@ -381,10 +383,6 @@ class JumpKF:
         self.threshold = float(chi2.isf(alpha, 3))
         self.order = int(order)
         self.name = "jkf" if order == 1 else "jkf_rate"
-        #: ``tau_a`` is the brakes' torque MAGNITUDES; the filter signs them itself (module docstring)
-        self.brakes_in_model = bool(brakes_in_model)
-        if self.brakes_in_model:
-            self.name = "jkf_brake"
         self.gain = tau_u  # the rule's torque scale, reported as the estimator's tuning knob
 
     @classmethod
@@ -398,11 +396,10 @@ class JumpKF:
         return cls(c_d, dt, bits, tau_u=TRACKING_SCALE, order=2, space="joint")
 
     @classmethod
-    def brake_aware(cls, c_d: float, bits: int, dt: float = 1e-3) -> JumpKF:
+    def brake_aware(cls, c_d: float, bits: int, dt: float = 1e-3) -> BrakeAwareJumpKF:
         """``jkf_brake``: ``jkf_rate``'s model with the brakes' sign uncertainty in it, and its own
         noise rule (module docstring)."""
-        return cls(c_d, dt, bits, tau_u=BRAKE_SCALE, a_m=BRAKE_ACCEL, order=2, space="joint",
-                   brakes_in_model=True)
+        return BrakeAwareJumpKF(c_d, dt, bits, tau_u=BRAKE_SCALE, a_m=BRAKE_ACCEL, order=2, space="joint")
 
     def init(self, terms: JointTerms) -> JumpKFState:
         n = self.n
@@ -424,27 +421,35 @@ class JumpKF:
             self.brakes_in_model)
         return JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped)), tau
 
-    def held(self, state: JumpKFState, tau_a: mat3.Vec3) -> tuple[bool, bool, bool] | None:
-        """Joints to treat as held still by their brake (``jkf_brake`` only, else None): where this
-        filter's sign belief is more doubtful than sure, the brake torque's variance above
-        ``HOLD_VARIANCE`` · u² (StillJointGuard then handles them, as it does still joints). That
-        variance is u²(1 − E²), E = E[sign θ̇], so it is the direction test at |E| < √(1 − HOLD_VARIANCE)."""
-        if not self.brakes_in_model:
-            return None
-        d = _doubtful(state.z, state.P, _HOLD_SIGN)
-        return (d[0] and tau_a[0] != 0.0, d[1] and tau_a[1] != 0.0, d[2] and tau_a[2] != 0.0)
-
-    def sign_doubt(self, state: JumpKFState) -> tuple[bool, bool, bool] | None:
-        """Joints whose direction this filter is not sure of, |E[sign θ̇]| < ``SURE_SIGN``, for the
-        controller to release (``jkf_brake`` only, else None; module docstring)."""
-        if not self.brakes_in_model:
-            return None
-        return _doubtful(state.z, state.P, SURE_SIGN)
-
     @staticmethod
     def rate(state: JumpKFState) -> mat3.Vec3:
         z = state.z
         return (float(z[3]), float(z[4]), float(z[5]))
+
+
+class BrakeAwareJumpKF(JumpKF):
+    """``jkf_brake``: told the brakes' torque MAGNITUDES, it signs them itself under its own rate
+    belief, says which joints it takes as held and which joints' direction it doubts (module
+    docstring; ``estimator.observers.BrakeAwareEstimator`` and ``DirectionDoubt``)."""
+
+    brakes_in_model = True
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.name = "jkf_brake"
+
+    def held(self, state: JumpKFState, tau_a: mat3.Vec3) -> tuple[bool, bool, bool]:
+        """Joints to treat as held still by their brake: where this
+        filter's sign belief is more doubtful than sure, the brake torque's variance above
+        ``HOLD_VARIANCE`` · u² (StillJointGuard then handles them, as it does still joints). That
+        variance is u²(1 − E²), E = E[sign θ̇], so it is the direction test at |E| < √(1 − HOLD_VARIANCE)."""
+        d = _doubtful(state.z, state.P, _HOLD_SIGN)
+        return (d[0] and tau_a[0] != 0.0, d[1] and tau_a[1] != 0.0, d[2] and tau_a[2] != 0.0)
+
+    def sign_doubt(self, state: JumpKFState) -> tuple[bool, bool, bool]:
+        """Joints whose direction this filter is not sure of, |E[sign θ̇]| < ``SURE_SIGN``, for the
+        controller to release (module docstring)."""
+        return _doubtful(state.z, state.P, SURE_SIGN)
 
 
 #: the fixed rules by name: (c_d, bits, dt) -> JumpKF, for the daemon config, the offline runner,

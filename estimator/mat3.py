@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from ._jit import njit
 
 Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
 

@@ -20,13 +20,15 @@ Both observers share one small interface: ``init(terms) -> state`` and
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol
+from typing import NamedTuple, Protocol, runtime_checkable
 
 from . import mat3
 from .dynamics import JointTerms
 
 
 class Observer(Protocol):
+    """What ControlStep needs of every estimator of the user's joint torque."""
+
     name: str
     gain: float
 
@@ -35,6 +37,32 @@ class Observer(Protocol):
     def step(
         self, state: tuple, terms: JointTerms, tau_a: mat3.Vec3, dt: float
     ) -> tuple[tuple, mat3.Vec3]: ...
+
+
+# Optional abilities, declared: ControlStep and StillJointGuard look them up once, at construction.
+@runtime_checkable
+class JointStateEstimator(Protocol):
+    """Estimates θ̇ itself from the angles (``estimator.jump_kf``): ControlStep builds no velocity
+    filter for it and uses this rate for the rest of the cycle."""
+
+    def rate(self, state: tuple) -> mat3.Vec3: ...
+
+
+@runtime_checkable
+class DirectionDoubt(Protocol):
+    """Says which joints' direction of motion it is not sure of; ControlStep has the controller
+    release those brakes (``jkf_brake``'s ``SURE_SIGN``)."""
+
+    def sign_doubt(self, state: tuple) -> tuple[bool, bool, bool]: ...
+
+
+@runtime_checkable
+class BrakeAwareEstimator(Protocol):
+    """Models the brakes itself: ``tau_a`` holds the brakes' torque MAGNITUDES (it signs them under
+    its own rate belief), and it says which joints it takes as held still by their brake
+    (StillJointGuard then handles those)."""
+
+    def held(self, state: tuple, tau_a: mat3.Vec3) -> tuple[bool, bool, bool]: ...
 
 
 class NDOState(NamedTuple):
@@ -173,8 +201,8 @@ class StillJointGuard:
         self.eps = float(eps)
         self.window = int(window)
         #: an inner estimator that models the brakes' sign itself says which joints are held
-        self._held = getattr(inner, "held", None)
-        self._doubt = getattr(inner, "sign_doubt", None)
+        self._held = inner.held if isinstance(inner, BrakeAwareEstimator) else None
+        self._doubt = inner.sign_doubt if isinstance(inner, DirectionDoubt) else None
 
     def init(self, terms: JointTerms) -> GuardState:
         z = (0.0,) * self.HISTORY

@@ -22,12 +22,11 @@ import numpy as np
 
 from driver.protocol import WIRE_BITS, decode_angles
 from estimator import mat3
-from estimator.control_step import ControlStep, Measurement
-from estimator.force_approx import ForceApproximation
+from estimator.assembly import build_step
+from estimator.control_step import Measurement
 from estimator.hysteresis import LinearBrakeMap, calibrate
-from estimator.jump_kf import RULES
-from estimator.observers import make_observer
 from estimator.params import PAPER, DeviceParams
+from estimator.registry import NAMES, PAPER_OBSERVERS, make_estimator
 from estimator.scenario import Scenario
 from estimator.sensing import Sensing, decode_register
 from firmware_sim.brake import ParticleBrake, brake_for_scenario
@@ -37,10 +36,11 @@ from firmware_sim.operator import Operator
 from firmware_sim.plant import Plant
 
 #: the paper's observers (fed θ̇: true, or from the Kalman velocity filter) and the model-based
-#: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves)
-OBSERVERS = ("ndo", "ndo_best", "momentum")
-ESTIMATORS = (*OBSERVERS, *RULES)
-ZERO3 = (0.0, 0.0, 0.0)
+#: joint-state estimators for encoder sensing (estimator.jump_kf: they estimate θ̇ themselves);
+#: the names of estimator.registry
+OBSERVERS = PAPER_OBSERVERS
+ESTIMATORS = NAMES
+ZERO3 = mat3.ZERO3
 KEYS = ("x", "theta", "theta_dot", "F_true", "F_hat", "tau_true", "tau_hat", "F_d", "tau_cmd",
         "tau_expected", "tau_brake", "F_disp", "F_disp_true", "theta_dot_hat", "u_brake")
 
@@ -78,18 +78,9 @@ class RunResult:
 
 
 def observer_for(scn: Scenario, estimator: str, params: DeviceParams, bits: int = 24):
-    """The estimator's observer; ``bits``: the encoder resolution a joint-state estimator
-    (``jkf``, ``jkf_rate``, ``jkf_brake``: estimator.jump_kf) is built for (24: ideal angles)."""
-    g = scn.observer
-    if estimator == "ndo":
-        return make_observer("ndo", g.ndo_gain, params.c_d)
-    if estimator == "ndo_best":
-        return make_observer("ndo", g.ndo_best_gain, params.c_d)
-    if estimator == "momentum":
-        return make_observer("momentum", g.momentum_gain, params.c_d)
-    if estimator in RULES:
-        return RULES[estimator](params.c_d, bits, scn.dt)
-    raise ValueError(f"unknown estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
+    """The estimator's observer (estimator.registry) with the scenario's gains; ``bits``: the encoder
+    resolution a joint-state estimator is built for (24: ideal angles)."""
+    return make_estimator(estimator, params, bits=bits, dt=scn.dt, gains=scn.observer)
 
 
 def scenario_params(scn: Scenario, base: DeviceParams = PAPER) -> DeviceParams:
@@ -141,19 +132,14 @@ def run_scenario(
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
     controlled = not scn.desired.is_zero
-    # a joint-state estimator (observer with rate(), e.g. the augmented Kalman filter) estimates θ̇ itself
-    velocity = None if hasattr(obs, "rate") else sensing.velocity_filter(dt)
     read = None if sensing.ideal else encoder_reading(sensing)
-    if controlled:
-        step = ControlStep(params, obs, dt=dt, velocity=velocity,
-                           controller=ForceApproximation(params, dt=dt),
-                           brake_map=host_brake_map(scn, params, compensated, dt),
-                           user_force=user_force)
-        # the brake as the commands reach it through the brake node (boot, wire resolution)
-        brake = CommandedBrake(brake_for_scenario(scn.hysteresis, params))
-    else:
-        step = ControlStep(params, obs, dt=dt, velocity=velocity)
-        brake = None
+    # a joint-state estimator (e.g. the augmented Kalman filter) estimates θ̇ itself: build_step drops
+    # the velocity filter then
+    step = build_step(params, obs, dt=dt, velocity=sensing.velocity_filter(dt), controlled=controlled,
+                      brake_map=host_brake_map(scn, params, compensated, dt) if controlled else None,
+                      user_force=user_force)
+    # the brake as the commands reach it through the brake node (boot, wire resolution)
+    brake = CommandedBrake(brake_for_scenario(scn.hysteresis, params)) if controlled else None
 
     rows: list[tuple] = []
     append = rows.append

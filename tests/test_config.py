@@ -133,3 +133,26 @@ def test_cli_prints_one_line_naming_the_key_and_exits_2(tmp_path, capsys) -> Non
     assert main(["daemon", "--interface", "virtual", "--channel", "cfg-test", "--config", str(cfg)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "'observer.kind'" in err[0] and "'momentum'" in err[0]
+
+
+def test_every_key_is_one_config_field_and_documented_in_the_example() -> None:
+    from dataclasses import fields
+
+    from driver.config import _SCENE_KEYS, _SECTIONS, KEYS
+
+    assert {k.field for k in KEYS} <= {f.name for f in fields(DaemonConfig)}
+    text = EXAMPLE.read_text()
+    section = None
+    seen: dict[str, set[str]] = {}
+    for line in text.splitlines():
+        bare = line.lstrip("# ").split("#")[0].strip()
+        if bare.startswith("[") and bare.endswith("]"):
+            section = bare[1:-1]
+        elif "=" in bare and section is not None:
+            seen.setdefault(section, set()).add(bare.split("=")[0].strip())
+    for sec, keys in _SECTIONS.items():
+        missing = keys - seen.get(sec, set())
+        if sec == "scene":  # type-specific keys may be shown inline (e.g. sphere's `center = ...`)
+            missing = {k for k in missing if f"{k} =" not in text}
+        assert not missing, f"[{sec}] keys not documented in {EXAMPLE.name}: {sorted(missing)}"
+    assert set().union(*_SCENE_KEYS.values()) <= _SECTIONS["scene"]

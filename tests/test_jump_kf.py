@@ -12,6 +12,7 @@ from estimator.dynamics import Dynamics
 from estimator.jump_kf import JumpKF
 from estimator.kinematics import Kinematics
 from estimator.metrics import table3
+from estimator.observers import BrakeAwareEstimator
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
@@ -215,7 +216,8 @@ def test_held_joints_are_those_whose_brake_sign_is_in_doubt():
         assert held[i] == (var > HOLD_VARIANCE * u[i] ** 2)
     assert held == (True, False, True)
     assert brake.held(st, (0.0, 0.05, 0.0)) == (False, False, False)  # brake off: nothing held
-    assert JumpKF.tracking(P0.c_d, 14).held(st, u) is None  # jkf_rate: the guard's own rate test
+    # jkf_rate says nothing of held joints: the guard uses its own rate test
+    assert not isinstance(JumpKF.tracking(P0.c_d, 14), BrakeAwareEstimator)
 
 
 def test_daemon_config_builds_the_brake_aware_filter_behind_the_guard():

@@ -11,6 +11,7 @@ from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import ForceApproximation, admissible_box, box_lsq, force_approx_kernel
 from estimator.jump_kf import SURE_SIGN, JumpKF
 from estimator.kinematics import Kinematics
+from estimator.observers import BrakeAwareEstimator, DirectionDoubt
 from estimator.params import PAPER
 
 P0 = PAPER.without_gravity()
@@ -96,8 +97,10 @@ def test_sign_doubt_is_the_rate_belief_below_sure_sign():
             sure = max(norm.cdf(z[3 + i] / sigma), norm.sf(z[3 + i] / sigma))
             assert doubt[i] == (sure < (1.0 + SURE_SIGN) / 2.0)
         assert doubt == want
-    assert JumpKF.tracking(P0.c_d, 14).sign_doubt(st) is None  # the other rules do not ask
-    assert JumpKF.steady(P0.c_d, 14).sign_doubt(st) is None
+    # the other rules do not ask for a release
+    assert not isinstance(JumpKF.tracking(P0.c_d, 14), DirectionDoubt)
+    assert not isinstance(JumpKF.steady(P0.c_d, 14), DirectionDoubt)
+    assert isinstance(brake, DirectionDoubt) and isinstance(brake, BrakeAwareEstimator)
 
 
 class _Told:

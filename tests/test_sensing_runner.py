@@ -31,7 +31,7 @@ def test_host_sees_decoded_counts_and_no_true_rate(monkeypatch):
             seen.append(meas)
             return super().step(state, meas, F_d)
 
-    monkeypatch.setattr(runner, "ControlStep", Spy)
+    monkeypatch.setattr("estimator.assembly.ControlStep", Spy)  # the one assembly path builds it
     scn = SCN[1].with_(duration=0.2)
     sensing = Sensing("encoder_kalman", 14)
     res = runner.run_scenario(scn, "momentum", sensing=sensing)

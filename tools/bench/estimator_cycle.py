@@ -14,12 +14,10 @@ from __future__ import annotations
 import argparse
 import time
 
+from estimator.assembly import build_step
 from estimator.control_step import ControlStep, Measurement
-from estimator.force_approx import ForceApproximation
-from estimator.hysteresis import LinearBrakeMap
-from estimator.jump_kf import RULES
-from estimator.observers import make_observer
 from estimator.params import PAPER
+from estimator.registry import JOINT_STATE
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
 from tools.bench.kalman import _percentiles
@@ -43,7 +41,7 @@ def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[
         st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
         whole.append(clock() - t0)
         # the estimator alone, on this cycle's model terms (same state again: a pure function)
-        terms = step.dyn.terms(thetas[k], obs.rate(st.obs) if hasattr(obs, "rate") else (0.0,) * 3,
+        terms = step.dyn.terms(thetas[k], obs.rate(st.obs) if step.joint_state else (0.0,) * 3,
                                st.x, step.kin.jacobian_flat(st.x))
         t0 = clock()
         obs.step(st.obs, terms, st.tau_applied, dt)
@@ -64,12 +62,10 @@ def run(args) -> dict:
     th = [read(tuple(res.theta[k % len(res.theta)])) for k in range(steps + 1)]
     out: dict = {"steps": steps, "encoder_bits": sensing.encoder_bits, "budget_p99_us": BUDGET_P99_US,
                  "cost_us": {}}
-    braked = {"controller": ForceApproximation(params, dt=dt), "brake_map": LinearBrakeMap(params)}
-    cases = {name: ControlStep(params, rule(params.c_d, sensing.encoder_bits, dt), dt=dt,
-                               **(braked if name == "jkf_brake" else {}))
-             for name, rule in RULES.items()}
-    cases["kalman_velocity+momentum"] = ControlStep(params, make_observer("momentum", 5000.0, params.c_d),
-                                                    dt=dt, velocity=sensing.velocity_filter(dt))
+    cases = {name: build_step(params, name, dt=dt, bits=sensing.encoder_bits, controlled=name == "jkf_brake")
+             for name in JOINT_STATE}
+    cases["kalman_velocity+momentum"] = build_step(params, "momentum", dt=dt, gain=5000.0,
+                                                   velocity=sensing.velocity_filter(dt))
     for name, step in cases.items():
         whole, own = _cycle(step, th, dt)
         out["cost_us"][name] = {"estimator": _percentiles(own), "control_step": _percentiles(whole)}

@@ -37,6 +37,7 @@ from driver.bus.transport import open_bus
 from driver.config import parse_config
 from driver.daemon import Daemon
 from estimator.metrics import table3
+from estimator.registry import NAMES
 from estimator.scenario import paper_scenarios
 from tools.cli.children import stop_child
 
@@ -50,7 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./haptics-demo-<date-time>)")
     p.add_argument("--scenarios", default="1,2,3,4,5,6", metavar="LIST",
                    help="comma-separated paper scenario ids (default: all six)")
-    p.add_argument("--observer", default="ndo", choices=("ndo", "ndo_best", "momentum"),
+    p.add_argument("--observer", default="ndo", choices=NAMES,
                    help="the daemon's observer (default: ndo, the paper's NDO with its paper-like gain)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"hub port on 127.0.0.1 (default {DEFAULT_PORT}, the built-in default bus)")

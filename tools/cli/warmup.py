@@ -14,7 +14,7 @@ import time
 def main() -> int:
     t0 = time.perf_counter()
     from estimator.augmented_kf import AugmentedKF
-    from estimator.jump_kf import RULES
+    from estimator.registry import JOINT_STATE
     from estimator.scenario import paper_scenarios
     from estimator.sensing import Sensing
     from firmware_sim.offline import run_scenario, scenario_params
@@ -29,7 +29,7 @@ def main() -> int:
     params = scenario_params(S[2])
     run_scenario(short[2], "akf", observer=AugmentedKF(params.c_d, bits=14),
                  sensing=Sensing("encoder_kalman", 14))
-    for est in RULES:
+    for est in JOINT_STATE:
         run_scenario(short[4], est, sensing=Sensing("encoder_kalman", 14))
     print(f"numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
     return 0

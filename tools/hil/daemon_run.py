@@ -17,15 +17,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from driver.config import JKF_KINDS
 from driver.daemon import Daemon
 from estimator.metrics import table3
+from estimator.registry import NAMES
 from estimator.scenario import Scenario
 from estimator.sensing import Sensing
 
 from .device import HilDevice, HilOptions
 
-OBSERVERS = ("momentum", "ndo", "ndo_best", *JKF_KINDS)  # jkf*: joint-state estimators, no θ̇ filter
+OBSERVERS = NAMES  # estimator.registry; the joint-state estimators (jkf*) get no θ̇ filter
 
 
 @dataclass
