@@ -10,7 +10,7 @@
 * The latest encoder sample is in :attr:`theta` (rad: the wire counts through the host decode of
   ``driver.protocol.decode_angles``, half-count corrected, the same as the offline runner's),
   :attr:`counter`, :attr:`status`, :attr:`k` (sample number since the first one seen, advanced by
-  the counter, so a lost frame advances it by two), :attr:`step` (the counter advance of the last
+  the counter, so a lost frame advances it by two), :attr:`delta` (the counter advance of the last
   fresh sample: 1 normally, > 1 after lost frames, 0 for the first sample and after a resync) and
   :attr:`arrival_ns` (``perf_counter_ns`` when it was received). Frames with an old or repeated
   counter are discarded and counted (``stale_frames``) — after a gap too (:meth:`resync`), unless
@@ -120,7 +120,7 @@ class DeviceClient:
         self.counter: int | None = None
         self.status = 0
         self.k = -1
-        self.step = 0
+        self.delta = 0
         self.arrival_ns = 0
         self._booting = False
         self._resync = False
@@ -203,24 +203,29 @@ class DeviceClient:
                 else:
                     advance = max(1, round((now - self.arrival_ns) / self._period_ns))
             self._resync = False
-            step = 0
+            delta = 0
         elif counter_is_fresh(last, counter):
-            step = advance = (counter - last) & 0xFF
+            delta = advance = (counter - last) & 0xFF
         else:
             self.stale_frames += 1
             return False
         self._booting = booting
         self.arrival_ns = now
-        self._due_ns = now if step == 0 else min(now, self._due_ns + advance * self._period_ns)
+        self._due_ns = now if delta == 0 else min(now, self._due_ns + advance * self._period_ns)
         if status & ENC_STATUS_GLITCH and last is not None:
             self.glitches += 1  # the node flags this reading as bad: hold the last good angles
         else:
             self.theta = decode_angles(counts, self.encoder_bits)
         self.counter = counter
         self.status = status
-        self.step = step
+        self.delta = delta
         self.k += advance
         return True
+
+    @property
+    def step(self) -> int:
+        """Old name of :attr:`delta` (kept for users' code)."""
+        return self.delta
 
     def resync(self) -> None:
         """Accept the next encoder sample whatever its counter (call after a long gap) — except
@@ -307,16 +312,16 @@ class DeviceClient:
             if left <= 0.0:
                 return False
         half = self._period_ns // 2
-        if latest and (self.step != 1 or self.arrival_ns - self._due_ns > half
+        if latest and (self.delta != 1 or self.arrival_ns - self._due_ns > half
                        or self.arrival_ns - prev_ns < half):
-            n, resync = 0, self.step == 0
+            n, resync = 0, self.delta == 0
             while (msg := recv(0.0)) is not None:
                 if handle(msg):
                     n += 1
-                    resync |= self.step == 0
+                    resync |= self.delta == 0
             if n:
                 self.superseded += n
-                self.step = 0 if resync else self.k - k0  # the advance over the whole backlog
+                self.delta = 0 if resync else self.k - k0  # the advance over the whole backlog
             else:
                 self._due_ns = self.arrival_ns  # not behind after all: this is the schedule now
         return True

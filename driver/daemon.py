@@ -34,6 +34,7 @@ timing table at exit (:func:`driver.timing.format_table`).
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 import os
@@ -58,6 +59,7 @@ from driver.telemetry import (
     TelemetryRing,
     TelemetryWriter,
     offsets,
+    row_writer,
 )
 from driver.timing import LoopTiming, format_table, status_line
 from estimator.assembly import build_step as assemble
@@ -66,6 +68,17 @@ from estimator.params import HOME
 
 log = logging.getLogger("driver.daemon")
 _NAN3 = (float("nan"),) * 3
+ZERO3 = (0.0, 0.0, 0.0)
+
+
+class Mode(enum.StrEnum):
+    """What the loop is doing (the status line shows it)."""
+
+    IDLE = "idle"  # constructed, not run
+    WAITING = "waiting"  # for the encoder node's heartbeat
+    RUNNING = "running"  # one ControlStep per encoder frame
+    STALE = "stale"  # no fresh encoder sample beyond the stale limit: brakes zero
+    STOPPED = "stopped"  # run() returned; the brakes are at zero
 
 
 class Recorder(Protocol):
@@ -119,7 +132,7 @@ class Daemon:
         self.recorders = list(recorders)
         self.say = status or (lambda line: None)
         self._stop = threading.Event()
-        self.mode = "idle"  # idle | waiting | running | stale | stopped
+        self.mode = Mode.IDLE
         self.stale_reason = ""
         self.stale_events = 0
         self.step_errors = 0
@@ -129,6 +142,15 @@ class Daemon:
         self._row_counter = -1  # encoder counter of the newest telemetry row
         self._truth: tuple | None = None  # (counter, force) of a TRUTH frame ahead of its row
         self._row = -1
+        self._write_row = row_writer(self.ring)
+        # the loop's state between cycles (see _loop)
+        self._state = None  # the ControlStep's state; None: re-initialise at the next sample
+        self._got_any = False
+        self._prev_arrival = 0
+        self._last_fresh = self._timer_next = self._hb_deadline = 0
+        self._period_ns = int(round(cfg.dt * 1e9))
+        self._frame_timeout_ns = int(round(cfg.frame_timeout * 1e9))
+        self._stale_ns = int(round(cfg.stale_limit * 1e9))
         self._t0 = 0.0
         self._snap = self.timing.snapshot()
         self._snap_t = 0.0
@@ -180,7 +202,7 @@ class Daemon:
             for r in self.recorders:
                 r.start()
                 started.append(r)
-            self.mode = "waiting"
+            self.mode = Mode.WAITING
             self.client.wait_for_nodes(cfg.heartbeat_timeout, nodes=("encoder",))
             self.rt_state = rt.apply(cfg.rt_priority or None, cfg.cpu)
             for w in self.rt_state.warnings:
@@ -191,7 +213,7 @@ class Daemon:
             finally:
                 rt.restore(self.rt_state)
         finally:
-            self.mode = "stopped"
+            self.mode = Mode.STOPPED
             try:
                 self.client.close()  # zero current, always
             finally:
@@ -205,89 +227,100 @@ class Daemon:
         return self.summary
 
     def _loop(self, n_cycles: int | None, duration: float | None) -> None:
-        cfg, client, step, ring, timing = self.cfg, self.client, self.step, self.ring, self.timing
-        dt = cfg.dt
-        period_ns = int(round(dt * 1e9))
-        frame_timeout_ns = int(round(cfg.frame_timeout * 1e9))
-        stale_ns = int(round(cfg.stale_limit * 1e9))
-        budget_half = timing.budget_ns // 2
+        """read → update → write, once per encoder frame; the timer fallback between frames."""
+        cfg, client, timing = self.cfg, self.client, self.timing
         pc = time.perf_counter_ns
         start = pc()
         end = None if duration is None else start + int(duration * 1e9)
-        hb_deadline = start + int(cfg.heartbeat_timeout * 1e9)
+        self._hb_deadline = start + int(cfg.heartbeat_timeout * 1e9)
+        self._last_fresh = start
+        self._timer_next = start + self._frame_timeout_ns
         brake_seen = client.nodes["brake"]
-        got_any = False
-        last_fresh = start
-        timer_next = start + frame_timeout_ns
-        state = None
-        prev_arrival = 0
-        x_guess = self.x_guess
-        stop = self._stop
-        wait, send, write, record = client.wait_encoder, client.send_brake, ring.write, timing.record
-        idle = rt.idle_collect
-        self.mode = "running"
+        budget_half = timing.budget_ns // 2
+        stop, idle, read = self._stop, rt.idle_collect, self._read
+        self.mode = Mode.RUNNING
         while not stop.is_set():
-            left = timer_next - pc()
-            if wait(left * 1e-9 if left > 0 else 0.0):
-                arrival = client.arrival_ns
-                got_any = True
-                st = client.status
-                flags = FLAG_BOOT if st & ENC_STATUS_REBOOT else 0
-                if st & ENC_STATUS_GLITCH:
-                    flags |= FLAG_GLITCH
-                if self.mode == "stale":
-                    self._resume(arrival - last_fresh)
-                meas = Measurement(client.k * dt, client.theta)
-                stepped = client.step
-                try:
-                    if state is None or stepped == 0:
-                        state = step.initial_state(meas, x_guess)
-                        flags |= FLAG_RESYNC
-                        stepped = 0
-                    state, cmd, tel = step.step(state, meas)
-                    cur = cmd.current
-                except Exception as err:
-                    self._step_failed(err)
-                    state, cur, tel, cmd = None, (0.0, 0.0, 0.0), None, None
-                    flags |= FLAG_ERROR
-                send(cur)
-                done = pc()
-                c = record(arrival, done, stepped)
-                self.cycles += 1
-                if tel is not None:
-                    th, qd, x, fh, fd, tau = tel.theta, tel.theta_dot, tel.x, tel.F_hat, tel.F_d, cmd.tau
-                else:
-                    th, qd, x, fh, fd, tau = meas.theta, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3
-                self._row = write(
-                    meas.t, client.k, client.counter, flags, th[0], th[1], th[2], qd[0], qd[1], qd[2],
-                    x[0], x[1], x[2], fh[0], fh[1], fh[2], fd[0], fd[1], fd[2], tau[0], tau[1], tau[2],
-                    cur[0], cur[1], cur[2], *self._truth_row(client.counter), c * 1e-3,
-                    (arrival - prev_arrival) * 1e-3 if stepped == 1 else np.nan)
-                prev_arrival = arrival
-                self._row_counter = client.counter
-                last_fresh = arrival
-                timer_next = arrival + frame_timeout_ns
+            if read():
+                c = self._write(*self._update())
                 if n_cycles is not None and self.cycles >= n_cycles:
                     break
                 if c < budget_half:
                     idle()
             else:
-                now = pc()
-                timing.timeouts += 1
-                timer_next = max(timer_next + period_ns, now)
-                if now - last_fresh > stale_ns:
-                    if self.mode != "stale":
-                        self._enter_stale(now - last_fresh, got_any)
-                    client.zero_brakes()
-                if not got_any and now > hb_deadline:
-                    raise NodeMissingError(
-                        f"the encoder node (0x{client.ids.heartbeat_encoder:03X}) sends heartbeats but no "
-                        f"ENCODER frame (0x{client.ids.encoder:03X}) arrived within "
-                        f"{cfg.heartbeat_timeout:g} s")
-            if not brake_seen.seen and pc() > hb_deadline:
+                self._tick()
+            if not brake_seen.seen and pc() > self._hb_deadline:
                 client.raise_missing(("brake",), cfg.heartbeat_timeout)
             if end is not None and pc() >= end:
                 break
+
+    def _read(self) -> bool:
+        """Wait for the next encoder frame until the timer fallback is due (True: a fresh sample)."""
+        left = self._timer_next - time.perf_counter_ns()
+        return self.client.wait_encoder(left * 1e-9 if left > 0 else 0.0)
+
+    def _update(self) -> tuple:
+        """One ControlStep on the sample just read: (measurement, command, telemetry, flags, delta).
+        A failing step yields no command: zero current goes out and the next sample re-initialises."""
+        client = self.client
+        self._got_any = True
+        st = client.status
+        flags = FLAG_BOOT if st & ENC_STATUS_REBOOT else 0
+        if st & ENC_STATUS_GLITCH:
+            flags |= FLAG_GLITCH
+        if self.mode is Mode.STALE:
+            self._resume(client.arrival_ns - self._last_fresh)
+        meas = Measurement(client.k * self.cfg.dt, client.theta)
+        delta = client.delta
+        try:
+            if self._state is None or delta == 0:
+                self._state = self.step.initial_state(meas, self.x_guess)
+                flags |= FLAG_RESYNC
+                delta = 0
+            self._state, cmd, tel = self.step.step(self._state, meas)
+        except Exception as err:
+            self._step_failed(err)
+            self._state, cmd, tel = None, None, None
+            flags |= FLAG_ERROR
+        return meas, cmd, tel, flags, delta
+
+    def _write(self, meas: Measurement, cmd, tel, flags: int, delta: int) -> int:
+        """Send the command, record the cycle's timing and its telemetry row; returns compute ns."""
+        client = self.client
+        cur = ZERO3 if cmd is None else cmd.current
+        client.send_brake(cur)
+        arrival = client.arrival_ns
+        c = self.timing.record(arrival, time.perf_counter_ns(), delta)
+        self.cycles += 1
+        counter = client.counter
+        if tel is not None:
+            th, qd, x, fh, fd, tau = tel.theta, tel.theta_dot, tel.x, tel.F_hat, tel.F_d, cmd.tau
+        else:
+            th, qd, x, fh, fd, tau = meas.theta, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3
+        self._row = self._write_row(
+            t=meas.t, k=client.k, counter=counter, flags=flags, theta=th, theta_dot=qd, x=x, F_hat=fh,
+            F_d=fd, tau_cmd=tau, current=cur, F_true=self._truth_row(counter), compute_us=c * 1e-3,
+            period_us=(arrival - self._prev_arrival) * 1e-3 if delta == 1 else np.nan)
+        self._prev_arrival = arrival
+        self._row_counter = counter
+        self._last_fresh = arrival
+        self._timer_next = arrival + self._frame_timeout_ns
+        return c
+
+    def _tick(self) -> None:
+        """No frame before the timer fell due: past the stale limit the brakes go to zero (every
+        tick, so the nodes' watchdogs do not trip); no ENCODER frame at all is an error."""
+        now = time.perf_counter_ns()
+        self.timing.timeouts += 1
+        self._timer_next = max(self._timer_next + self._period_ns, now)
+        if now - self._last_fresh > self._stale_ns:
+            if self.mode is not Mode.STALE:
+                self._enter_stale(now - self._last_fresh, self._got_any)
+            self.client.zero_brakes()
+        if not self._got_any and now > self._hb_deadline:
+            ids = self.client.ids
+            raise NodeMissingError(
+                f"the encoder node (0x{ids.heartbeat_encoder:03X}) sends heartbeats but no "
+                f"ENCODER frame (0x{ids.encoder:03X}) arrived within {self.cfg.heartbeat_timeout:g} s")
 
     def _drain_tail(self, max_frames: int = 50) -> None:
         """Frames already received after the last cycle (its TRUTH frame) still reach the telemetry."""
@@ -299,7 +332,7 @@ class Daemon:
 
     # ------------------------------------------------------------------ events (rare; may print)
     def _enter_stale(self, gap_ns: int, got_any: bool) -> None:
-        self.mode = "stale"
+        self.mode = Mode.STALE
         self.stale_events += 1
         what = "no fresh encoder sample" if got_any else "no encoder sample yet"
         self.stale_reason = (f"{what} for {gap_ns / 1e6:.1f} ms (limit {self.cfg.stale_limit * 1e3:g} ms): "
@@ -309,7 +342,7 @@ class Daemon:
         self.say(f"daemon: STALE: {self.stale_reason}")
 
     def _resume(self, gap_ns: int) -> None:
-        self.mode = "running"
+        self.mode = Mode.RUNNING
         self.say(f"daemon: encoder data back after {gap_ns / 1e6:.1f} ms: control resumed")
         self.stale_reason = ""
 
@@ -338,9 +371,9 @@ class Daemon:
         window = snap.minus(self._snap)
         seconds = now - (self._snap_t or self._t0)
         self._snap, self._snap_t = snap, now
-        mode = self.mode.upper() if self.mode == "stale" else self.mode
+        mode = self.mode.value.upper() if self.mode is Mode.STALE else self.mode.value
         line = f"daemon: {now - self._t0:7.1f} s {mode:<8} {status_line(window, seconds)}"
-        if self.mode == "stale":
+        if self.mode is Mode.STALE:
             line += f"  ({self.stale_reason})"
         self.say(line)
 

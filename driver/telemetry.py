@@ -119,6 +119,24 @@ class TelemetryRing:
         return rows, end, lost
 
 
+def row_writer(ring: TelemetryRing) -> Callable[..., int]:
+    """``write_row(t=..., theta=(θ0, θ1, θ2), ...) -> row number``: one argument per quantity of
+    ``ring.fields`` (a number, or a sequence of its width), written as one row.
+
+    Generated from the field list (as ``collections.namedtuple`` generates its class), so a row is
+    packed by name, in the ring's order, with one ``pack_into`` and no per-cycle flattening."""
+    params, flat = [], []
+    for name, w in ring.fields:
+        if not name.isidentifier():
+            raise ValueError(f"telemetry field {name!r} is not an identifier")
+        params.append(name)
+        flat.extend([name] if w == 1 else [f"{name}[{i}]" for i in range(w)])
+    src = f"def write_row({', '.join(params)}):\n    return _write({', '.join(flat)})\n"
+    namespace: dict = {"_write": ring.write}
+    exec(src, namespace)  # noqa: S102 — the source is built from the field names above, nothing else
+    return namespace["write_row"]
+
+
 class TelemetryWriter:
     """Drains a ring every ``every`` s to ``path`` (.npz/.csv) or to memory (``path=None``)."""
 

@@ -102,7 +102,7 @@ def test_encoder_decode_is_the_offline_host_decode(pair) -> None:
     # independent: the quantiser floors, the host adds half a count -> within half an LSB
     for got, true in zip(client.theta, theta, strict=True):
         assert abs(got - true) <= lsb / 2 + 1e-12
-    assert client.k == 0 and client.step == 0
+    assert client.k == 0 and client.delta == 0
 
 
 def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
@@ -113,7 +113,7 @@ def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
         encoder(dev, (0, 0, 0), c)
     fresh = []
     while client.wait_encoder(0.1, latest=False):
-        fresh.append((client.counter, client.k, client.step))
+        fresh.append((client.counter, client.k, client.delta))
     assert fresh == [(250, 0, 0), (251, 1, 1), (253, 3, 2), (254, 4, 1), (255, 5, 1), (0, 6, 1), (2, 8, 2)]
     assert client.stale_frames == 2  # the repeated 251 and the late 252
 
@@ -137,12 +137,12 @@ def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
     dev, host = pair
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
-    assert client.wait_encoder(1.0) and (client.k, client.step) == (0, 0)
+    assert client.wait_encoder(1.0) and (client.k, client.delta) == (0, 0)
     for c in range(11, 16):  # the host fell behind: five samples queued
         encoder(dev, (4 * c, 0, 0), c)
     time.sleep(0.01)
     assert client.wait_encoder(1.0)
-    assert client.counter == 15 and client.k == 5 and client.step == 5 and client.superseded == 4
+    assert client.counter == 15 and client.k == 5 and client.delta == 5 and client.superseded == 4
     assert client.theta[0] == pytest.approx((60 + 2) * 2 * math.pi / 65536)  # the newest angle
     assert not client.wait_encoder(0.05)
 
@@ -154,7 +154,7 @@ def test_a_backlog_that_trickles_in_is_drained(pair, monkeypatch) -> None:
     clock = FakeClock(monkeypatch)
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
-    assert client.wait_encoder(1.0) and client.step == 0
+    assert client.wait_encoder(1.0) and client.delta == 0
     c = 10
     for _ in range(5):  # each 60 µs host cycle, two more old samples have arrived
         clock.ns += 60_000
@@ -169,7 +169,7 @@ def test_a_backlog_that_trickles_in_is_drained(pair, monkeypatch) -> None:
     encoder(dev, (0, 0, 0), c + 1)
     send(dev, IDS.truth, encode_truth(Truth((1.0, 0.0, 0.0), c + 1)))
     time.sleep(0.005)
-    assert client.wait_encoder(1.0) and client.step == 1 and client.truth_frames == 0
+    assert client.wait_encoder(1.0) and client.delta == 1 and client.truth_frames == 0
 
 
 class FakeClock:
@@ -194,7 +194,7 @@ def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair,
     encoder(dev, (4, 0, 0), 11)
     send(dev, IDS.truth, encode_truth(Truth((1.0, 0.0, 0.0), 11)))
     time.sleep(0.005)  # both queued when the host looks
-    assert client.wait_encoder(1.0) and (client.counter, client.step) == (11, 1)
+    assert client.wait_encoder(1.0) and (client.counter, client.delta) == (11, 1)
     assert client.truth_frames == 0
     assert not client.wait_encoder(0.05)  # the next wait takes it
     assert client.truth_frames == 1 and client.truth[1] == 11
@@ -255,7 +255,7 @@ def test_reboot_is_noticed_and_resynchronises(pair) -> None:
     encoder(dev, (0, 0, 0), 1, ENC_STATUS_REBOOT)
     steps = []
     while client.wait_encoder(0.1, latest=False):
-        steps.append(client.step)
+        steps.append(client.delta)
     assert steps == [0, 1, 1, 1, 1, 0, 1]  # 0: a new start, the state must be re-initialised
     assert client.reboots == 1 and client.resyncs == 1
 

@@ -86,7 +86,7 @@ def test_a_resync_does_not_take_an_old_frame_that_arrives_first_after_a_gap() ->
             assert not c.handle(enc(old))
         assert c.stale_frames == 3 and c.resyncs == 0 and c.theta == theta and c.k == k
         assert c.handle(enc(62))  # the first new one: accepted, as a resync
-        assert c.counter == 62 and c.step == 0 and c.resyncs == 1 and c.k == k + 2
+        assert c.counter == 62 and c.delta == 0 and c.resyncs == 1 and c.k == k + 2
     finally:
         bus.shutdown()
 
@@ -102,6 +102,6 @@ def test_after_a_gap_long_enough_to_lap_the_counter_any_counter_is_taken() -> No
         time.sleep(0.03)
         c.resync()
         assert c.handle(enc(30))  # behind by the counter, but 300 periods passed: it may have lapped
-        assert c.step == 0 and c.resyncs == 1 and c.k - 60 >= 250
+        assert c.delta == 0 and c.resyncs == 1 and c.k - 60 >= 250
     finally:
         bus.shutdown()

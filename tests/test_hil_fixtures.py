@@ -27,7 +27,7 @@ def test_the_marker_s_scenario_client_and_emulator_are_one_lockstep_device(hil_c
     seen = []
     for i in range(n):
         assert hil_client.wait_encoder(5.0)
-        assert hil_client.k == i and hil_client.step == (0 if i == 0 else 1)  # every sample, in order
+        assert hil_client.k == i and hil_client.delta == (0 if i == 0 else 1)  # every sample, in order
         seen.append(hil_client.theta)
         hil_client.send_brake(ZERO3)
     # the device waited for each command: it has computed exactly the samples the host answered
