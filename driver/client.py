@@ -53,11 +53,10 @@ from driver.protocol import (
     decode_truth,
     encode_brake_cmd,
 )
+from estimator.mat3 import ZERO3, Vec3
 
 log = logging.getLogger("driver.client")
 
-Vec3 = tuple[float, float, float]
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
 NODES = ("encoder", "brake")
 #: heartbeats in a row that must name the same incompatible firmware before an identified node is refused
 FW_CONFIRM = 3

@@ -64,11 +64,11 @@ from driver.telemetry import (
 from driver.timing import LoopTiming, format_table, status_line
 from estimator.assembly import build_step as assemble
 from estimator.control_step import ControlStep, Measurement
+from estimator.mat3 import ZERO3
 from estimator.params import HOME
 
 log = logging.getLogger("driver.daemon")
 _NAN3 = (float("nan"),) * 3
-ZERO3 = (0.0, 0.0, 0.0)
 
 
 class Mode(enum.StrEnum):

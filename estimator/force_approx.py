@@ -1,7 +1,7 @@
 """Force-approximation controller for a brake-actuated (passive) device.
 
 A brake can only dissipate, so brake i's joint torque τ_i opposes the joint's motion and is
-bounded by τ_max (device-model-notes §2.2). Per joint the admissible interval is
+bounded by τ_max (docs/brakes.md). Per joint the admissible interval is
 
     θ̇_i >  ε : [−τ_max, 0]          θ̇_i < −ε : [0, τ_max]
     |θ̇_i| ≤ ε (still): oppose the predicted motion, θ̈ = M⁻¹(τ_in − Cθ̇ − G) with the brakes
@@ -55,6 +55,7 @@ import numpy as np
 from . import mat3
 from ._jit import njit
 from .dynamics import JointTerms
+from .mat3 import ZERO3
 from .params import DeviceParams
 
 #: still band of the joint rate [rad/s] (see module docstring)
@@ -65,7 +66,6 @@ DT = 1e-3
 NORMAL_WEIGHT = 1e4
 
 IDENTITY = mat3.IDENTITY
-_ZERO3 = (0.0, 0.0, 0.0)
 _NOT_FREE = (False, False, False)
 # a reduced system whose det(Q_FF) is below this fraction of Π Q_ii is treated as singular
 _SING = 1e-13
@@ -160,7 +160,7 @@ def admissible_box(qd: tuple, M: tuple, Cqd: tuple, G: tuple, tau_in: tuple, tma
                    eps: float, acc_eps: float) -> tuple:
     """(lo, hi) of the brake torques at this state (module docstring)."""
     still = abs(qd[0]) <= eps or abs(qd[1]) <= eps or abs(qd[2]) <= eps
-    acc = _ZERO3
+    acc = ZERO3
     if still:
         acc = mat3.solve(M, (tau_in[0] - Cqd[0] - G[0], tau_in[1] - Cqd[1] - G[1],
                              tau_in[2] - Cqd[2] - G[2]))

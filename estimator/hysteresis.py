@@ -44,9 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import nnls
 
 from . import preisach
+from .mat3 import Vec3
 from .params import DeviceParams
-
-Vec3 = tuple[float, float, float]
 
 
 class LinearBrakeMap:

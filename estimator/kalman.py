@@ -9,7 +9,7 @@ Model (per joint, state x = [θ, θ̇], measurement z = θ + v):
 
   (filterpy's ``Q_continuous_white_noise(2, T, q)`` — *not* ``Q_discrete_white_noise``, the
   piecewise-constant acceleration model var·[[T⁴/4, T³/2], [T³/2, T²]], whose gains for the same
-  number are several times smaller; see ecosystem-notes §4);
+  number are several times smaller);
 * measurement: uniform quantisation noise of one encoder count, R = LSB²/12 [rad²],
   LSB = 2π / 2^bits.
 
@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import math
 
+from .mat3 import Vec3
+
 TWO_PI = 2.0 * math.pi
 
 #: q [rad²/s³] per encoder resolution [bits/rev], from the rule in the module docstring
 TUNED_Q: dict[int, float] = {12: 7.6, 14: 3.7, 16: 2.5, 24: 1e7}
 
-Vec3 = tuple[float, float, float]
 #: per joint (θ [rad], θ̇ [rad/s], P11, P12, P22); the filter state is three of them
 JointState = tuple[float, float, float, float, float]
 State = tuple[JointState, JointState, JointState]

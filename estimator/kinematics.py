@@ -24,6 +24,7 @@ import numpy as np
 
 from . import mat3
 from ._jit import njit
+from .mat3 import ZERO3
 from .params import HOME, DeviceParams
 
 
@@ -160,7 +161,6 @@ def singularity(J: tuple, Jinv: tuple) -> float:
     return 3.0 / math.sqrt(nJ * nJi)
 
 
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 class Kinematics:
@@ -182,14 +182,14 @@ class Kinematics:
 
     def theta(self, x: float, y: float, z: float) -> mat3.Vec3:
         """Actuated joint angles θ(x) (closed-form IK), floats."""
-        st, leg, th, _, _ = evaluate((x, y, z), _ZERO3, False, self.G)
+        st, leg, th, _, _ = evaluate((x, y, z), ZERO3, False, self.G)
         if st != OK:
             self._raise(st, leg, (x, y, z))
         return th
 
     def evaluate(self, x: mat3.Vec3, xdot: mat3.Vec3 | None = None):
         """θ(x), J(x) (flat row-major) and, if ``xdot`` is given, h = J̇ ẋ (else None)."""
-        st, leg, th, J, h = evaluate(x, _ZERO3 if xdot is None else xdot, xdot is not None, self.G)
+        st, leg, th, J, h = evaluate(x, ZERO3 if xdot is None else xdot, xdot is not None, self.G)
         if st != OK:
             self._raise(st, leg, x)
         return th, J, (h if xdot is not None else None)

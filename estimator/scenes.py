@@ -21,8 +21,7 @@ from typing import NamedTuple
 
 from . import mat3
 from .force_approx import NORMAL_WEIGHT, surface_weight
-
-_ZERO3 = (0.0, 0.0, 0.0)
+from .mat3 import ZERO3
 
 
 class Target(NamedTuple):
@@ -30,7 +29,7 @@ class Target(NamedTuple):
     S: mat3.Mat3 | None  # weight square root (W = SᵀS), None: unweighted
 
 
-RELEASE = Target(_ZERO3, None)
+RELEASE = Target(ZERO3, None)
 
 
 def _unit(v, what: str) -> mat3.Vec3:

@@ -24,12 +24,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from .kalman import KalmanVelocity, lsb, tuned_q
+from .mat3 import Vec3
 
 KINDS = ("ideal", "encoder_kalman")
 #: sub-count mounting offsets [counts] of the three joints: grids at 0, 1/3, 2/3 of a count never line up
 STAGGERED = (0.0, 1.0 / 3.0, 2.0 / 3.0)
 
-Vec3 = tuple[float, float, float]
 
 
 def decode_register(q: int, bits: int) -> float:

@@ -6,7 +6,7 @@ Signal path per joint, every call to ``step(currents, dt)``:
    the brake cannot do more than saturate).
 2. **Coil lag** — first-order, τ_L dI/dt = I_cmd − I, integrated exactly for a setpoint held over
    dt: I ← I_cmd + (I − I_cmd)·exp(−dt/τ_L). Default τ_L = 20 ms (within the 10–50 ms range
-   recommended for small particle brakes in device-model-notes.md §5.1; vendors list the 63 %
+   usual for small particle brakes, docs/brakes.md; vendors list the 63 %
    step time as a spec). The torque returned is the one for the coil current at the end of the
    interval, to be held over the next one.
 3. **Hysteresis** — a discretised Preisach model (``estimator.preisach``) of the normalised coil
@@ -47,9 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator import preisach
+from estimator.mat3 import Vec3
 from estimator.params import DeviceParams
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

@@ -49,12 +49,11 @@ from driver.protocol import (
     encode_brake_status,
     encode_heartbeat,
 )
+from estimator.mat3 import ZERO3, Vec3
 from estimator.params import PAPER, DeviceParams
 
 from .encoder_node import FW_VERSION, Frame
 
-Vec3 = tuple[float, float, float]
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
 #: rejection reasons, in the order they are checked
 REASONS = ("dlc", "checksum", "range", "stale")
 

@@ -143,9 +143,9 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    set_timer_slack(1)  # ecosystem-notes §6: sleeps overshoot by ~50 µs otherwise; silent if refused
+    set_timer_slack(1)  # sleeps overshoot by ~50 µs otherwise (docs/realtime.md); silent if refused
     gc.collect()
-    gc.freeze()  # ecosystem-notes §6: the setup heap is never scanned again
+    gc.freeze()  # the setup heap is never scanned again
     # and no automatic collection: one triggered by an allocation in the send (can.Message, the
     # hub's frame text) delayed every 10th ENCODER frame by 0.1-0.3 ms in some runs (gen-1 every
     # 10 gen-0). The emulator collects gen 0 itself right after each sample's frames have gone out

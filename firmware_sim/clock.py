@@ -6,7 +6,7 @@ receives and handles bus frames for at most ``timeout`` seconds and returns True
 command arrived. The real-time clock ignores the return value; the lockstep clock returns as soon
 as it is True (or when its timeout has passed), and its ``release`` is immediate.
 
-Real-time follows ecosystem-notes §6: absolute deadlines on a ``perf_counter_ns`` grid (no drift),
+Real-time (docs/realtime.md): absolute deadlines on a ``perf_counter_ns`` grid (no drift),
 sleep (here: a blocking bus receive) until ``deadline − lead``, then the emulator computes the
 sample and ``release`` busy-waits the rest, so the frames leave AT the deadline whatever the
 computation cost: a real encoder node latches and sends on its hardware timer, and the host's

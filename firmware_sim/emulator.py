@@ -38,6 +38,7 @@ import numpy as np
 from driver.bus.rt import idle_collect
 from driver.protocol import NodeIds, Truth, encode_truth
 from estimator.kinematics import WorkspaceError
+from estimator.mat3 import Vec3
 from estimator.params import PAPER, DeviceParams
 from estimator.scenario import Scenario, paper_scenarios
 
@@ -51,7 +52,6 @@ from .plant import Plant
 
 log = logging.getLogger("firmware_sim.emulator")
 
-Vec3 = tuple[float, float, float]
 _TRUTH_MAX = 32.767  # N, the TRUTH frame's range
 _MAX_BLOCK = 0.05  # s; longest blocking receive, so stop() is seen promptly
 

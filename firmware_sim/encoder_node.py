@@ -6,7 +6,7 @@ Quantisation (one absolute encoder per joint, ``bits`` per revolution, default p
 
 ``floor``, not round: like a real encoder the count only changes when θ crosses a grid line, so the
 decoded angle q·2π/2^bits lies in (θ + offset − LSB, θ + offset] — a mean bias of −LSB/2 that the host
-does not correct (it is below the estimator's noise; see device-model-notes). ``offset_i`` [rad] is a
+does not correct (it is below the estimator's noise). ``offset_i`` [rad] is a
 fixed mounting offset the host does not know; sub-LSB offsets (see :func:`staggered_offsets`) keep
 the three joints' count grids from being aligned, so a symmetric motion does not stay artificially
 symmetric after quantisation.

@@ -29,11 +29,11 @@ from estimator import mat3
 from estimator._jit import njit
 from estimator.dynamics import gravity_arm, model_tuple
 from estimator.kinematics import OK, Kinematics, WorkspaceError, evaluate, singularity
+from estimator.mat3 import ZERO3
 from estimator.params import DeviceParams
 
 from .operator import Operator
 
-ZERO3: mat3.Vec3 = (0.0, 0.0, 0.0)
 #: the profile at a step's end is taken as its left limit, so a force jump that lies on the step
 #: grid (square-wave edges on the 1 kHz samples) falls between two steps, not inside one [s]
 LEFT_LIMIT = 1e-7

@@ -6,7 +6,7 @@ as on any bus, and the host opens the pty slave with python-can's stock ``slcan`
     can.Bus(interface="slcan", channel=bus.path, sleep_after_open=0)
 
 What the adapter understands (each command ends with ``\\r``; ``\\r`` = OK, ``\\a`` = error), covering
-what python-can 4.x sends (ecosystem-notes §1.5):
+what python-can 4.x's ``slcan`` interface sends:
 
 ``O`` open, ``L`` open listen-only, ``C`` close; ``S0``–``S8`` bitrate and ``sXXYY`` BTR (only while
 closed); an empty command (python-can writes one for "no FD data rate") → OK; ``V`` → ``V1013``,

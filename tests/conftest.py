@@ -1,5 +1,7 @@
+import itertools
 import os
 
+import can
 import numpy as np
 import pytest
 
@@ -10,6 +12,24 @@ from estimator.params import PAPER
 @pytest.fixture(scope="session")
 def kin() -> Kinematics:
     return Kinematics(PAPER)
+
+
+_virtual_channels = itertools.count()
+
+
+def virtual_pair(prefix: str = "test") -> tuple[can.BusABC, can.BusABC]:
+    """Two ends (device, host) of a fresh python-can ``virtual`` channel of this process."""
+    name = f"{prefix}-{next(_virtual_channels)}"
+    return can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+
+
+@pytest.fixture
+def bus_pair():
+    """(device bus, host bus) on a fresh in-process virtual channel, shut down after the test."""
+    dev, host = virtual_pair()
+    yield dev, host
+    dev.shutdown()
+    host.shutdown()
 
 
 def random_reachable_poses(kin: Kinematics, n: int, seed: int = 0, margin: float = 0.1) -> np.ndarray:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 
 import can
 import pytest
+from conftest import virtual_pair
 
 from driver.client import DeviceClient, FirmwareError, NodeMissingError
 from driver.protocol import (
@@ -29,17 +29,7 @@ from driver.protocol import (
 )
 from firmware_sim.encoder_node import quantise, to_wire
 
-_chan = itertools.count()
 IDS = NodeIds()
-
-
-@pytest.fixture
-def pair():
-    name = f"client-{next(_chan)}"
-    dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
 
 
 def send(bus: can.BusABC, can_id: int, data: bytes) -> None:
@@ -62,8 +52,8 @@ def brake_cmds(bus: can.BusABC) -> list:
     return out
 
 
-def test_heartbeat_timeout_names_the_missing_node(pair) -> None:
-    dev, host = pair
+def test_heartbeat_timeout_names_the_missing_node(bus_pair) -> None:
+    dev, host = bus_pair
     heartbeat(dev, IDS.heartbeat_encoder)
     client = DeviceClient(host)
     t0 = time.monotonic()
@@ -78,22 +68,22 @@ def test_heartbeat_timeout_names_the_missing_node(pair) -> None:
     assert nodes["brake"].seen and nodes["brake"].fw == (0, 1, 0)
 
 
-def test_nothing_heard_names_the_first_node_and_the_node_base(pair) -> None:
-    _, host = pair
+def test_nothing_heard_names_the_first_node_and_the_node_base(bus_pair) -> None:
+    _, host = bus_pair
     with pytest.raises(NodeMissingError, match=r"encoder node \(CAN ID 0x118\).*node base 0x110"):
         DeviceClient(host, NodeIds(0x110)).wait_for_nodes(timeout=0.1)
 
 
 @pytest.mark.parametrize("fw", [(1, 0, 0), (0, 0, 9)])
-def test_incompatible_firmware_is_refused(pair, fw) -> None:
-    dev, host = pair
+def test_incompatible_firmware_is_refused(bus_pair, fw) -> None:
+    dev, host = bus_pair
     heartbeat(dev, IDS.heartbeat_brake, fw=fw)
     with pytest.raises(FirmwareError, match=r"brake node .*firmware " + r"\.".join(map(str, fw))):
         DeviceClient(host, firmware=(0, 1, 0)).wait_for_nodes(timeout=1.0)
 
 
-def test_encoder_decode_is_the_offline_host_decode(pair) -> None:
-    dev, host = pair
+def test_encoder_decode_is_the_offline_host_decode(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host, encoder_bits=14)
     theta = (0.3, -1.234, 2.9)
     lsb = 2 * math.pi / (1 << 14)
@@ -105,8 +95,8 @@ def test_encoder_decode_is_the_offline_host_decode(pair) -> None:
     assert client.k == 0 and client.delta == 0
 
 
-def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
-    dev, host = pair
+def test_counters_stale_duplicates_and_missed_frames(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     seq = [250, 251, 251, 253, 252, 254, 255, 0, 2]  # a duplicate, one lost, one late, the wrap
     for c in seq:
@@ -118,8 +108,8 @@ def test_counters_stale_duplicates_and_missed_frames(pair) -> None:
     assert client.stale_frames == 2  # the repeated 251 and the late 252
 
 
-def test_a_flagged_glitch_keeps_the_time_but_not_the_angles(pair) -> None:
-    dev, host = pair
+def test_a_flagged_glitch_keeps_the_time_but_not_the_angles(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     encoder(dev, (400, 800, 1200), 0)
     encoder(dev, (400 + 64 * 4, 800, 1200), 1, ENC_STATUS_GLITCH)  # a jump the node knows is bad
@@ -133,8 +123,8 @@ def test_a_flagged_glitch_keeps_the_time_but_not_the_angles(pair) -> None:
     assert got[2][1] == pytest.approx(got[0][1] + lsb)
 
 
-def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
-    dev, host = pair
+def test_a_backlog_collapses_to_its_newest_sample(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
     assert client.wait_encoder(1.0) and (client.k, client.delta) == (0, 0)
@@ -147,10 +137,10 @@ def test_a_backlog_collapses_to_its_newest_sample(pair) -> None:
     assert not client.wait_encoder(0.05)
 
 
-def test_a_backlog_that_trickles_in_is_drained(pair, monkeypatch) -> None:
+def test_a_backlog_that_trickles_in_is_drained(bus_pair, monkeypatch) -> None:
     # a hub that buffered samples while the host started releases them faster than the device's
     # period; the schedule anchored at the first (late) one would take each for on time
-    dev, host = pair
+    dev, host = bus_pair
     clock = FakeClock(monkeypatch)
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
@@ -182,10 +172,10 @@ class FakeClock:
         monkeypatch.setattr(client_mod.time, "perf_counter_ns", lambda: self.ns)
 
 
-def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair, monkeypatch) -> None:
+def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(bus_pair, monkeypatch) -> None:
     # the next sample on the device's schedule: no newer one can be queued, so the TRUTH and
     # status behind it are not parsed before the command goes out; nothing is lost either
-    dev, host = pair
+    dev, host = bus_pair
     clock = FakeClock(monkeypatch)
     client = DeviceClient(host)
     encoder(dev, (0, 0, 0), 10)
@@ -200,10 +190,10 @@ def test_an_on_time_sample_leaves_the_frames_behind_it_for_after_the_cycle(pair,
     assert client.truth_frames == 1 and client.truth[1] == 11
 
 
-def test_a_steadily_slow_host_still_acts_on_the_newest_sample(pair, monkeypatch) -> None:
+def test_a_steadily_slow_host_still_acts_on_the_newest_sample(bus_pair, monkeypatch) -> None:
     # the device sends one sample per ms; the host's cycle takes 1.3 ms. Every gap the host sees
     # is < 1.5 periods, yet one sample piles up every ~3 cycles: the schedule rule must notice
-    dev, host = pair
+    dev, host = bus_pair
     clock = FakeClock(monkeypatch)
     t0 = clock.ns
     client = DeviceClient(host)
@@ -221,10 +211,10 @@ def test_a_steadily_slow_host_still_acts_on_the_newest_sample(pair, monkeypatch)
     assert client.k == sent - 1 - lags[-1]
 
 
-def test_a_drain_that_finds_nothing_re_anchors_the_schedule(pair, monkeypatch) -> None:
+def test_a_drain_that_finds_nothing_re_anchors_the_schedule(bus_pair, monkeypatch) -> None:
     # a device whose clock runs 2 % slow: the arrivals drift off the nominal grid, a drain finds
     # nothing newer and the schedule follows the device, so on-time samples are not drained
-    dev, host = pair
+    dev, host = bus_pair
     clock = FakeClock(monkeypatch)
     client = DeviceClient(host)
     drains = 0
@@ -244,8 +234,8 @@ def test_a_drain_that_finds_nothing_re_anchors_the_schedule(pair, monkeypatch) -
     assert 1 <= drains <= 20  # once per ~25 samples (0.5 ms / 20 µs), not every sample
 
 
-def test_reboot_is_noticed_and_resynchronises(pair) -> None:
-    dev, host = pair
+def test_reboot_is_noticed_and_resynchronises(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     heartbeat(dev, IDS.heartbeat_encoder)
     for c in range(40, 45):
@@ -260,8 +250,8 @@ def test_reboot_is_noticed_and_resynchronises(pair) -> None:
     assert client.reboots == 1 and client.resyncs == 1
 
 
-def test_status_and_truth_frames_are_tracked(pair) -> None:
-    dev, host = pair
+def test_status_and_truth_frames_are_tracked(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     seen = []
     client.on_truth = lambda f, c: seen.append((f, c))
@@ -276,8 +266,8 @@ def test_status_and_truth_frames_are_tracked(pair) -> None:
     assert seen == [((1.5, -2.0, 0.25), 7)] and client.bad_frames == 1
 
 
-def test_commands_carry_counter_and_checksum_and_bad_currents_become_zero(pair) -> None:
-    dev, host = pair
+def test_commands_carry_counter_and_checksum_and_bad_currents_become_zero(bus_pair) -> None:
+    dev, host = bus_pair
     client = DeviceClient(host)
     for i in range(300):
         client.send_brake((0.001 * (i % 100), 0.2, 0.0))
@@ -290,8 +280,8 @@ def test_commands_carry_counter_and_checksum_and_bad_currents_become_zero(pair) 
     assert client.bad_commands == 2
 
 
-def test_close_always_leaves_the_brakes_at_zero_current(pair) -> None:
-    dev, host = pair
+def test_close_always_leaves_the_brakes_at_zero_current(bus_pair) -> None:
+    dev, host = bus_pair
     with pytest.raises(RuntimeError, match="boom"), DeviceClient(host) as client:
         client.send_brake((0.4, 0.4, 0.4))
         raise RuntimeError("boom")
@@ -304,9 +294,7 @@ def test_close_always_leaves_the_brakes_at_zero_current(pair) -> None:
 
 
 def test_close_shuts_down_an_owned_bus() -> None:
-    name = f"client-{next(_chan)}"
-    peer = can.Bus(interface="virtual", channel=name)
-    bus = can.Bus(interface="virtual", channel=name)
+    peer, bus = virtual_pair("client")
     DeviceClient(bus, owns_bus=True).close()
     assert all(c.currents == (0.0, 0.0, 0.0) for c in brake_cmds(peer))
     with pytest.raises(can.CanOperationError):

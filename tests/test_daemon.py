@@ -37,15 +37,6 @@ _chan = itertools.count()
 IDS = NodeIds()
 
 
-@pytest.fixture
-def pair():
-    name = f"daemon-{next(_chan)}"
-    dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
-
-
 def test_lockstep_with_the_emulator_controls_every_sample_and_records_it(hil_daemon) -> None:
     n = 600
     # the HIL plugin's lockstep harness (tools/hil), encoders mounted without offsets
@@ -109,8 +100,8 @@ class FakeDevice(threading.Thread):
                     self.commands.append((time.monotonic() - t0, decode_brake_cmd(bytes(m.data)).currents))
 
 
-def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(pair) -> None:
-    dev, host = pair
+def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(bus_pair) -> None:
+    dev, host = bus_pair
     stale = 0.03
     gap = (0.4, 1.0)  # s of device time with no ENCODER frames
     cfg = parse_config({"scene": {"type": "viscous", "b": 20.0},
@@ -147,8 +138,8 @@ def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(pair) -> None
     assert cmds[-1][1] == (0.0, 0.0, 0.0)  # shutdown
 
 
-def test_a_silent_brake_node_is_named_and_the_brakes_still_end_at_zero(pair) -> None:
-    dev, host = pair
+def test_a_silent_brake_node_is_named_and_the_brakes_still_end_at_zero(bus_pair) -> None:
+    dev, host = bus_pair
     cfg = parse_config({"device": {"heartbeat_timeout": 0.3}, "velocity": {"filter": "difference"},
                         "loop": {"status_every": 0.0}})
     daemon = Daemon(host, cfg, status=None)

@@ -9,6 +9,7 @@ import time
 import can
 import numpy as np
 import pytest
+from conftest import virtual_pair
 
 from driver.protocol import (
     NODE_FAULT,
@@ -26,16 +27,6 @@ from estimator.waveforms import Axis, Profile3, Step
 from firmware_sim.emulator import Emulator
 
 _chan = itertools.count()
-
-
-@pytest.fixture
-def buses():
-    name = f"emu-{next(_chan)}"
-    dev = can.Bus(interface="virtual", channel=name)
-    host = can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
 
 
 def send_cmd(host: can.BusABC, ids: NodeIds, currents, counter: int) -> None:
@@ -83,8 +74,8 @@ def lockstep_run(dev, host, n: int, ids: NodeIds) -> tuple[list[bytes], Emulator
     return payloads, emu
 
 
-def test_lockstep_n_commands_give_n_samples_deterministically(buses) -> None:
-    dev, host = buses
+def test_lockstep_n_commands_give_n_samples_deterministically(bus_pair) -> None:
+    dev, host = bus_pair
     ids = NodeIds(0x240)
     n = 300
     a, emu = lockstep_run(dev, host, n, ids)
@@ -92,8 +83,7 @@ def test_lockstep_n_commands_give_n_samples_deterministically(buses) -> None:
     assert [decode_encoder(p).counter for p in a] == [i % 256 for i in range(n + 1)]
     assert emu.clock.stats.timeouts == 0
     assert emu.k == n  # stop() broke the wait without stepping
-    name = f"emu-{next(_chan)}"
-    dev2, host2 = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+    dev2, host2 = virtual_pair("emu")
     try:
         b, _ = lockstep_run(dev2, host2, n, ids)
     finally:
@@ -104,8 +94,8 @@ def test_lockstep_n_commands_give_n_samples_deterministically(buses) -> None:
     assert len({p[:6] for p in a}) > 10
 
 
-def test_frames_agree_with_the_recorded_truth(buses) -> None:
-    dev, host = buses
+def test_frames_agree_with_the_recorded_truth(bus_pair) -> None:
+    dev, host = bus_pair
     ids = NodeIds()
     emu = Emulator(dev, 2, ids=ids, lockstep_timeout=0.0, truth_frames=True, boot_samples=1)
     emu.begin()
@@ -145,8 +135,7 @@ def test_frames_agree_with_the_recorded_truth(buses) -> None:
 
 def test_brakes_dissipate_energy() -> None:
     def kinetic_after(current: float) -> float:
-        name = f"emu-{next(_chan)}"
-        dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+        dev, host = virtual_pair("emu")
         try:
             emu = Emulator(dev, 1, lockstep_timeout=0.0, boot_samples=1)
             emu.begin()
@@ -162,8 +151,8 @@ def test_brakes_dissipate_energy() -> None:
     assert free > 0 and braked < 0.5 * free
 
 
-def test_workspace_exit_is_reported_not_clamped(buses) -> None:
-    dev, host = buses
+def test_workspace_exit_is_reported_not_clamped(bus_pair) -> None:
+    dev, host = bus_pair
     ids = NodeIds()
     push = Scenario(id="push", name="push out", duration=1.0,
                     force=Profile3(z=Axis((Step(amplitude=30.0),))))
@@ -185,8 +174,8 @@ def test_workspace_exit_is_reported_not_clamped(buses) -> None:
     assert emu.stats()["error"]
 
 
-def test_realtime_clock_keeps_about_1khz(buses) -> None:
-    dev, host = buses
+def test_realtime_clock_keeps_about_1khz(bus_pair) -> None:
+    dev, host = bus_pair
     ids = NodeIds()
     emu = Emulator(dev, 1, ids=ids, clock="realtime")
     n = 0
@@ -233,11 +222,11 @@ def test_two_devices_share_a_bus() -> None:
             bus.shutdown()
 
 
-def test_hysteresis_scenario_gets_the_particle_brake_and_status_shows_coil_lag(buses) -> None:
+def test_hysteresis_scenario_gets_the_particle_brake_and_status_shows_coil_lag(bus_pair) -> None:
     from driver.protocol import decode_brake_status
     from firmware_sim.brake import ParticleBrake
 
-    dev, host = buses
+    dev, host = bus_pair
     ids = NodeIds()
     scn = Emulator(dev, 1).scenario.with_(hysteresis=True)
     emu = Emulator(dev, scn, ids=ids, lockstep_timeout=0.0, boot_samples=1)
@@ -259,9 +248,9 @@ def test_hysteresis_scenario_gets_the_particle_brake_and_status_shows_coil_lag(b
 
 
 
-def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(buses) -> None:
+def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(bus_pair) -> None:
     # the host's cycle starts on ENCODER: the status and heartbeats of the same sample go after it
-    dev, host = buses
+    dev, host = bus_pair
     ids = NodeIds()
     emu = Emulator(dev, 1, ids=ids, clock="lockstep", lockstep_timeout=0.0)
     emu.begin()
@@ -285,14 +274,14 @@ def test_a_samples_encoder_frame_leaves_before_the_brake_nodes_frames(buses) -> 
     assert with_status >= 15 and periodic >= 2
 
 
-def test_the_realtime_emulator_collects_garbage_after_each_send(buses) -> None:
+def test_the_realtime_emulator_collects_garbage_after_each_send(bus_pair) -> None:
     # `haptics sim` turns automatic collection off (a collection inside a send delayed frames):
     # the emulator must then collect gen 0 itself, in the slack after each sample's frames
     import gc
 
     from driver.bus.rt import GC_IDLE_THRESHOLD
 
-    dev, host = buses
+    dev, host = bus_pair
     ids = NodeIds()
     emu = Emulator(dev, 1, ids=ids, clock="realtime")
     was = gc.isenabled()
@@ -318,12 +307,12 @@ def test_the_realtime_emulator_collects_garbage_after_each_send(buses) -> None:
     assert peak < 3 * GC_IDLE_THRESHOLD
 
 
-def test_the_first_realtime_sample_compiles_nothing(monkeypatch, buses) -> None:
+def test_the_first_realtime_sample_compiles_nothing(monkeypatch, bus_pair) -> None:
     # loading the plant's compiled kernels took 15-40 ms on the first sample (late by that much):
     # begin() does it before the clock starts, so the first tick's numba dispatch finds them ready
     from numba.core.dispatcher import Dispatcher
 
-    dev, _ = buses
+    dev, _ = bus_pair
     emu = Emulator(dev, 3, clock="realtime")
     emu.begin()
     calls = []

@@ -29,18 +29,7 @@ from firmware_sim.faults import (
     load_faults,
 )
 
-_chan = itertools.count()
 IDS = NodeIds()
-
-
-@pytest.fixture
-def buses():
-    name = f"flt-{next(_chan)}"
-    dev = can.Bus(interface="virtual", channel=name)
-    host = can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
 
 
 def within(count: int, n: int, p: float, sigmas: float = 5.0) -> bool:
@@ -98,8 +87,8 @@ def run_lockstep(dev, host, cfg: FaultConfig, n: int, boot: int = 1) -> tuple[Em
     return emu, got
 
 
-def test_corrupted_commands_are_rejected_by_the_checksum(buses) -> None:
-    dev, host = buses
+def test_corrupted_commands_are_rejected_by_the_checksum(bus_pair) -> None:
+    dev, host = bus_pair
     n = 2000
     emu, _ = run_lockstep(dev, host, FaultConfig(seed=3, rx=LinkFaults(corrupt=0.1)), n)
     st = emu.faults.rx.stats
@@ -110,8 +99,8 @@ def test_corrupted_commands_are_rejected_by_the_checksum(buses) -> None:
     assert emu.brake.trips == 0
 
 
-def test_duplicates_are_rejected_as_stale_and_drops_counted(buses) -> None:
-    dev, host = buses
+def test_duplicates_are_rejected_as_stale_and_drops_counted(bus_pair) -> None:
+    dev, host = bus_pair
     n = 2000
     cfg = FaultConfig(seed=4, rx=LinkFaults(drop=0.05, duplicate=0.05))
     emu, _ = run_lockstep(dev, host, cfg, n)
@@ -124,8 +113,8 @@ def test_duplicates_are_rejected_as_stale_and_drops_counted(buses) -> None:
     assert emu.brake.rejected["checksum"] == 0
 
 
-def test_tx_drop_rate_seen_by_the_host(buses) -> None:
-    dev, host = buses
+def test_tx_drop_rate_seen_by_the_host(bus_pair) -> None:
+    dev, host = bus_pair
     n = 2000
     emu, got = run_lockstep(dev, host, FaultConfig(seed=5, tx=LinkFaults(drop=0.2)), n)
     enc = [decode_encoder(bytes(m.data)).counter for _, m in got if m.arbitration_id == IDS.encoder]
@@ -134,8 +123,8 @@ def test_tx_drop_rate_seen_by_the_host(buses) -> None:
     assert within((n + 1) - len(enc), n + 1, 0.2)  # samples 0..n were sent
 
 
-def test_tx_delay_in_device_time(buses) -> None:
-    dev, host = buses
+def test_tx_delay_in_device_time(bus_pair) -> None:
+    dev, host = bus_pair
     emu, got = run_lockstep(dev, host, FaultConfig(tx=LinkFaults(delay=0.0025)), 50)
     # sample j goes out at t_j and is released by the first tick with t_k ≥ t_j + 2.5 ms: k = j + 3
     # (the host reads after its step i, which ran tick k = i)
@@ -144,8 +133,8 @@ def test_tx_delay_in_device_time(buses) -> None:
     assert emu.faults.tx.stats.delayed == emu.faults.tx.stats.frames
 
 
-def test_reboot_is_visible_in_heartbeats_and_counters(buses) -> None:
-    dev, host = buses
+def test_reboot_is_visible_in_heartbeats_and_counters(bus_pair) -> None:
+    dev, host = bus_pair
     cfg = FaultConfig(reboot=RebootFaults(at=(0.3,), node="both"))
     emu, got = run_lockstep(dev, host, cfg, 600, boot=5)
     hb = [(i, m.arbitration_id, decode_heartbeat(bytes(m.data)).state) for i, m in got

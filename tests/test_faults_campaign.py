@@ -4,7 +4,6 @@ oracles checked by hand. The real-time items are in test_faults_campaign_rt.py."
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import can
@@ -23,7 +22,6 @@ from tools.bench.faults.harness import VERDICTS, CampaignInjector, DeviceProbe, 
 from tools.bench.faults.loss import _stop_when, offline_reference, run_loss
 
 IDS = NodeIds()
-_chan = itertools.count()
 RATES = (0.0, 0.01, 0.05, 0.10)
 
 
@@ -72,17 +70,8 @@ def test_the_lockstep_loss_run_is_deterministic() -> None:
     assert len(c["_t"]) != len(a["_t"]) or not np.array_equal(c["_t"], a["_t"])
 
 
-@pytest.fixture
-def pair():
-    name = f"campaign-{next(_chan)}"
-    dev, host = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
-
-
-def test_duplicates_both_ways_are_counted_and_no_command_is_applied_twice(pair) -> None:
-    dev, host = pair
+def test_duplicates_both_ways_are_counted_and_no_command_is_applied_twice(bus_pair) -> None:
+    dev, host = bus_pair
     cfg = FaultConfig(seed=5, tx=LinkFaults(duplicate=0.05), rx=LinkFaults(duplicate=0.05))
     inj = CampaignInjector(cfg, IDS, clean_until=0.02)
     emu = Emulator(dev, 3, clock=LinkAwareLockstep(inj))

@@ -10,13 +10,14 @@ import re
 import numpy as np
 import pytest
 
+from estimator.mat3 import ZERO3
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
 from firmware_sim.encoder_node import quantise
 from tools.hil.device import DEFAULT_SENSING, HilDevice, HilOptions, HilUnavailable, socketcan_unavailable
 
 pytest_plugins = ["pytester"]
-ZERO3 = (0.0, 0.0, 0.0)
+
 LSB14 = 2 * math.pi / (1 << 14)
 
 

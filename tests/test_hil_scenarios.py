@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from estimator.mat3 import ZERO3
 from estimator.metrics import table3
 from estimator.scenario import paper_scenarios
 from estimator.sensing import Sensing
@@ -26,7 +27,6 @@ from firmware_sim.offline import run_scenario
 SENSING = Sensing("encoder_kalman", encoder_bits=14)
 ESTIMATOR = "momentum"
 KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
-ZERO3 = (0.0, 0.0, 0.0)
 
 
 def metrics(t, F_true, F_hat, scn) -> dict[str, dict]:

@@ -9,7 +9,7 @@ from estimator.params import HOME, PAPER
 
 
 def test_home_pose_matches_independent_model(kin):
-    # device-model-notes §8 (an independent implementation): θ1/θ2/θ3 = 10.077/129.242/88.770°
+    # an independent implementation of the same geometry gives θ1/θ2/θ3 = 10.077/129.242/88.770°
     th = np.degrees(kin.ik(HOME))
     assert np.allclose(th, 10.077, atol=1e-3)
     assert np.linalg.cond(kin.jacobian(HOME)) == pytest.approx(1.73, abs=0.01)

@@ -8,8 +8,6 @@ the next valid command recovers in the sample it answers.
 
 from __future__ import annotations
 
-import itertools
-
 import can
 import numpy as np
 import pytest
@@ -31,19 +29,8 @@ from driver.protocol import (
 from firmware_sim.emulator import Emulator
 
 IDS = NodeIds(0x100)
-_chan = itertools.count()
 BOOT = 2
 SET = (0.05, 0.10, 0.15)  # A
-
-
-@pytest.fixture
-def buses():
-    name = f"wd-{next(_chan)}"
-    dev = can.Bus(interface="virtual", channel=name)
-    host = can.Bus(interface="virtual", channel=name)
-    yield dev, host
-    dev.shutdown()
-    host.shutdown()
 
 
 def drain(host: can.BusABC) -> list[can.Message]:
@@ -54,8 +41,8 @@ def drain(host: can.BusABC) -> list[can.Message]:
 
 
 @pytest.mark.parametrize("period, W", [(0.005, 5), (0.003, 3)])
-def test_watchdog_zeroes_at_exactly_k_plus_w_and_recovers(buses, period: float, W: int) -> None:
-    dev, host = buses
+def test_watchdog_zeroes_at_exactly_k_plus_w_and_recovers(bus_pair, period: float, W: int) -> None:
+    dev, host = bus_pair
     emu = Emulator(dev, 1, clock="lockstep", lockstep_timeout=0.0, watchdog=period, boot_samples=BOOT)
     emu.begin()
     k_last, k_resume, n = 30, 50, 70
@@ -107,8 +94,8 @@ def test_watchdog_zeroes_at_exactly_k_plus_w_and_recovers(buses, period: float, 
     assert emu.brake.rejected_total == 0
 
 
-def test_watchdog_trips_again_after_each_pause(buses) -> None:
-    dev, host = buses
+def test_watchdog_trips_again_after_each_pause(bus_pair) -> None:
+    dev, host = bus_pair
     emu = Emulator(dev, 1, lockstep_timeout=0.0, boot_samples=1)
     emu.begin()
     counter = 0

@@ -1,4 +1,4 @@
-"""Real-time hygiene for the control loop (ecosystem-notes §6, measured on this machine).
+"""Real-time hygiene for the control loop (docs/realtime.md; measured on this machine).
 
 * **Timer slack 1 ns** (``prctl(PR_SET_TIMERSLACK)``): the default 50 µs slack adds ~50–100 µs to
   every blocking wait, i.e. to the reaction to each encoder frame.
@@ -26,7 +26,7 @@ log = logging.getLogger("driver.bus.rt")
 
 PR_SET_TIMERSLACK = 29
 GC_IDLE_THRESHOLD = 700  # gen-0 allocations before an idle collection (CPython's own default)
-SWITCH_INTERVAL = 0.0005  # s, ecosystem-notes §6: 3.07 ms → 0.59 ms loop lateness beside a busy thread
+SWITCH_INTERVAL = 0.0005  # s: 3.07 ms → 0.59 ms loop lateness beside a busy thread (measured here)
 
 
 def set_timer_slack(ns: int = 1) -> bool:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import can
 
 from driver.protocol import BrakeCommand, NodeIds, decode_encoder, encode_brake_cmd
+from estimator.mat3 import Vec3
 from firmware_sim.emulator import Emulator
 
 ANSWER_TIMEOUT = 30.0  # s; generous: inside the emulated guest everything is slow
 TAIL_TIMEOUT = 1.0  # s; the last tick's frames are on the bus before finish() looks
-Vec3 = tuple[float, float, float]
 
 
 class RecordingBus:

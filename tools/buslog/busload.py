@@ -1,7 +1,7 @@
 """CAN bus load: worst-case bit-stuffed frame lengths, the protocol's steady-state schedule, captured logs.
 
 Classical CAN frame length in bits, including the 3-bit interframe space (Davis et al. 2007, "Controller
-Area Network (CAN) schedulability analysis: refuted, revisited and revised", eq. 1; ecosystem-notes §1.8):
+Area Network (CAN) schedulability analysis: refuted, revisited and revised", eq. 1; docs/protocol.md):
 
     without stuffing  g + 8n + 13           g = 34 (11-bit ID) or 54 (29-bit ID), n data bytes
     worst case        g + 8n + 13 + floor((g + 8n - 1) / 4)

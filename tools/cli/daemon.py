@@ -72,8 +72,8 @@ class LogProcess:
     """``--log-can`` on a bus other processes can join: ``haptics log`` in a child process.
 
     Writing a log is CPU work in Python for every frame (~3 frames/ms here); in the daemon's
-    process it would compete with the loop for the GIL (measured: compute p99 up to 2.5× worse,
-    ecosystem-notes §6), so it runs beside it. The child gets the same bus options; stop() sends
+    process it would compete with the loop for the GIL (measured: compute p99 up to 2.5× worse),
+    so it runs beside it. The child gets the same bus options; stop() sends
     it SIGTERM, and it drains, flushes and closes the file as ``haptics log`` always does.
     """
 

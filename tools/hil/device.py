@@ -42,6 +42,7 @@ import numpy as np
 
 from driver.client import DeviceClient
 from driver.protocol import WIRE_BITS, NodeIds
+from estimator.mat3 import ZERO3, Vec3
 from estimator.scenario import Scenario, load_scenario_file
 from estimator.sensing import STAGGERED, Sensing
 from firmware_sim.emulator import Emulator, resolve_scenario
@@ -53,9 +54,7 @@ ROOT = Path(__file__).resolve().parents[2]
 #: the device's encoders by default: 14 bits/rev, staggered mounting offsets, Kalman rates on the host
 DEFAULT_SENSING = Sensing("encoder_kalman", encoder_bits=14)
 BOOT_SAMPLES = 10  # the emulator's boot phase (commands ignored), the same in `haptics sim`
-ZERO3 = (0.0, 0.0, 0.0)
 
-Vec3 = tuple[float, float, float]
 Controller = Callable[[float, Vec3], Vec3]  # (t [s], θ [rad]) -> brake currents [A]
 _serial = itertools.count()
 
