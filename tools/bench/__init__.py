@@ -2,8 +2,10 @@
 
 Each benchmark is a function ``run(args) -> dict`` registered in ``BENCHES`` as
 "module:function"; it may add its own options through ``add_args(parser)`` next to it
-(same module, named ``add_<function>_args``). Numbers are medians / p99 of one run on this
-machine: compare ratios measured in one run, not absolute values across machines.
+(same module, named ``add_<function>_args``), and give its own markdown table through
+``markdown_<function>(result) -> str`` (otherwise ``--markdown`` lists every number of the JSON).
+Numbers are medians / p99 of one run on this machine: compare ratios measured in one run, not
+absolute values across machines.
 """
 
 from __future__ import annotations
@@ -33,6 +35,34 @@ def _resolve(spec: str):
     return getattr(m, fn), getattr(m, f"add_{fn}_args", None)
 
 
+def _leaves(d, prefix: str = ""):
+    """(dotted key, value) of every number, string and bool in a JSON document."""
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield from _leaves(v, f"{prefix}{k}.")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            yield from _leaves(v, f"{prefix}{i}.")
+    elif d is None or isinstance(d, bool | int | float | str):
+        yield prefix[:-1], d
+
+
+def markdown_of(spec: str, result: dict, argv: list[str] | None = None) -> str:
+    """The bench's markdown table (its own, or every leaf of the JSON), with its provenance."""
+    from tools.markdown import provenance, table
+
+    mod, fn = spec.split(":")
+    own = getattr(importlib.import_module(mod), f"markdown_{fn}", None)
+    if own is not None:
+        body = own(result)
+    else:
+        body = table(["quantity", "value"], [(k, f"{v:.4g}" if isinstance(v, float) else v)
+                                             for k, v in _leaves(result)])
+    steal = result.get("steal_pct") if isinstance(result, dict) else None
+    extra = f"steal {steal}" if steal is not None else ""
+    return provenance(argv, extra) + "\n\n" + body
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="run a benchmark and write its numbers as JSON",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -40,6 +70,9 @@ def add_parser(sub) -> None:
     for name, (spec, helptext) in BENCHES.items():
         bp = bsub.add_parser(name, help=helptext)
         bp.add_argument("--json", metavar="PATH", help="write the results to this JSON file")
+        bp.add_argument("--markdown", metavar="PATH[#BLOCK]",
+                        help="also write the results as a markdown table (for the docs): a whole file, "
+                             "or the block between '<!-- BLOCK -->' and '<!-- /BLOCK -->' of a file")
         bp.set_defaults(func=run, bench_spec=spec)
         try:
             _, add_args = _resolve(spec)
@@ -50,6 +83,14 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    if args.markdown:
+        from tools.markdown import MarkdownTargetError, check
+
+        try:
+            check(args.markdown)
+        except MarkdownTargetError as err:
+            print(f"haptics bench: error: {err}", file=sys.stderr)
+            return 2
     fn, _ = _resolve(args.bench_spec)
     result = fn(args)
     text = json.dumps(result, indent=2)
@@ -59,4 +100,13 @@ def run(args) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text + "\n")
         print(f"wrote {path}", file=sys.stderr)
+    if args.markdown:
+        from tools.markdown import MarkdownTargetError, write
+
+        try:
+            print(f"wrote {write(args.markdown, markdown_of(args.bench_spec, result, args.argv))}",
+                  file=sys.stderr)
+        except MarkdownTargetError as err:
+            print(f"haptics bench: error: {err}", file=sys.stderr)
+            return 2
     return 0

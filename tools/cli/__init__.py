@@ -45,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     only = argv[0] if argv and argv[0] in SUBCOMMANDS else None
     parser = build_parser(only)
     args = parser.parse_args(argv)
+    args.argv = list(argv)  # the command line as typed, for the provenance of generated tables
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -41,6 +41,7 @@ from estimator.sensing import Sensing
 from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
 from tools.report.edge_bound import edge_bound
 from tools.report.rendering import rendering_gap_pct
+from tools.report.tables import format_side_by_side, format_table, markdown
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
 SENSING_CHOICES = ("ideal", "encoder_kalman", "all")
@@ -64,6 +65,9 @@ def add_parser(sub) -> None:
                    help="encoder resolution(s) [bits/rev] for encoder sensing, comma-separated from "
                         f"{','.join(map(str, ENCODER_BITS))} (default 14)")
     p.add_argument("--json", metavar="PATH", help="write the rows as JSON (the report contract)")
+    p.add_argument("--markdown", metavar="PATH[#BLOCK]",
+                   help="write the results as a markdown table (for the docs): a whole file, or the "
+                        "block between '<!-- BLOCK -->' and '<!-- /BLOCK -->' of an existing file")
     p.add_argument("--plots", metavar="DIR", help="write one Fig. 4-style PNG per scenario here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -148,58 +152,6 @@ def row_for(res: RunResult) -> dict:
     return row
 
 
-def format_table(rows: list[dict]) -> str:
-    head = (f"{'S':>3} {'estimator':<9} {'gain':>7} {'comp':>4} | {'mean dir°':>9} {'max dir°':>9} "
-            f"{'mag %':>7} | {'paper':>6} {'':>6} {'':>6} | {'edges excl.':>11} {'':>7} | {'ctrl':>6} "
-            f"| {'bound':>6}")
-    sub = (f"{'':>3} {'':<9} {'':>7} {'':>4} | {'':>9} {'':>9} {'':>7} | {'mean°':>6} {'max°':>6} "
-           f"{'mag%':>6} | {'mean dir°':>11} {'mag %':>7} | {'err %':>6} | {'dir°':>6}")
-    lines = [head, sub, "-" * len(head)]
-    for r in rows:
-        p = r.get("paper")
-        ps = (f"{p['mean_direction_error_deg']:6.2f} {p['max_direction_error_deg']:6.2f} "
-              f"{p['mean_magnitude_error_pct']:6.2f}") if p else f"{'–':>6} {'–':>6} {'–':>6}"
-        e = r["edges_excluded"]
-        ce = r.get("controller_output_error_pct")
-        cs = f"{ce:6.2f}" if ce is not None else f"{'–':>6}"
-        b = r.get("edge_bound")
-        bs = f"{b['mean_direction_error_deg']:6.2f}" if b else f"{'–':>6}"
-        lines.append(
-            f"{str(r['scenario']):>3} {r['estimator']:<9} {r['gain']:7.3g} "
-            f"{'yes' if r['compensated'] else '':>4} | "
-            f"{r['mean_direction_error_deg']:9.2f} {r['max_direction_error_deg']:9.2f} "
-            f"{r['mean_magnitude_error_pct']:7.2f} | {ps} | "
-            f"{e['mean_direction_error_deg']:11.2f} {e['mean_magnitude_error_pct']:7.2f} | {cs} | {bs}")
-    return "\n".join(lines)
-
-
-def format_side_by_side(rows: list[dict], sensings: list[Sensing]) -> str:
-    """One line per scenario × estimator (× compensated): mean dir° / mag % per sensing and paper."""
-    keys = [(s.kind, None if s.ideal else s.encoder_bits) for s in sensings]
-    names = [("ideal" if b is None else f"enc {b} bit") for _, b in keys]
-    by = {(r["scenario"], r["estimator"], r["compensated"], r["sensing"], r["encoder_bits"]): r
-          for r in rows}
-    cases = list(dict.fromkeys((r["scenario"], r["estimator"], r["compensated"]) for r in rows))
-    w = 15
-    head = f"{'S':>3} {'estimator':<9} {'comp':>4} | " + " | ".join(f"{n:^{w}}" for n in names)
-    head += f" | {'paper':^{w}}"
-    sub = f"{'':>3} {'':<9} {'':>4} | " + " | ".join(f"{'dir°':>7} {'mag%':>7}" for _ in names + [""])
-    lines = [head, sub, "-" * len(head)]
-    for sid, est, comp in cases:
-        cells, paper = [], None
-        for kind, bits in keys:
-            r = by.get((sid, est, comp, kind, bits))
-            if r is None:
-                cells.append(f"{'–':>7} {'–':>7}")
-                continue
-            paper = paper or r.get("paper")
-            cells.append(f"{r['mean_direction_error_deg']:7.2f} {r['mean_magnitude_error_pct']:7.2f}")
-        cells.append(f"{paper['mean_direction_error_deg']:7.2f} {paper['mean_magnitude_error_pct']:7.2f}"
-                     if paper else f"{'–':>7} {'–':>7}")
-        lines.append(f"{str(sid):>3} {est:<9} {'yes' if comp else '':>4} | " + " | ".join(cells))
-    return "\n".join(lines)
-
-
 def run(args) -> int:
     try:
         scenarios = select_scenarios(args)
@@ -208,6 +160,13 @@ def run(args) -> int:
         if bad:
             raise ScenarioError(f"--estimators: unknown {bad[0]!r} (expected {', '.join(ESTIMATORS)})")
         sensings = select_sensing(args)
+        if args.markdown:
+            from tools.markdown import MarkdownTargetError, check
+
+            try:
+                check(args.markdown)
+            except MarkdownTargetError as err:
+                raise ScenarioError(str(err)) from None
     except ScenarioError as err:
         print(f"haptics report: error: {err}", file=sys.stderr)
         return 2
@@ -281,6 +240,14 @@ def run(args) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {path}")
+    if args.markdown:
+        from tools.markdown import MarkdownTargetError, write
+
+        try:
+            print(f"wrote {write(args.markdown, markdown(rows, sensings, getattr(args, 'argv', None)))}")
+        except MarkdownTargetError as err:
+            print(f"haptics report: error: {err}", file=sys.stderr)
+            return 2
     if args.plots:
         from tools.report.figures import plot_control_run, plot_observer_run
 
