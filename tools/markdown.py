@@ -25,14 +25,17 @@ class MarkdownTargetError(ValueError):
 
 
 def commit() -> str:
-    """The checkout's short commit (``+dirty`` with uncommitted changes), or 'unknown' outside git."""
+    """The checkout's short commit (``+dirty`` with uncommitted changes to the code), or 'unknown'
+    outside git."""
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                              text=True, timeout=5)
         if rev.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        # the docs are what these tables are written into: only changes to the code count
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":!docs", ":!README.md"], cwd=ROOT, capture_output=True, text=True,
+                               timeout=5).stdout.strip()
         return rev.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
