@@ -36,11 +36,9 @@ _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from driver.bus.transport import add_bus_args  # the shell around the emulator; the nodes never see it
+    from driver.bus.transport import add_bus_command  # the shell around the emulator; the nodes never see it
 
-    p = sub.add_parser("sim", help="run the device emulator on a CAN bus (or as an slcan pty)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_args(p)
+    p = add_bus_command(sub, "sim", "run the device emulator on a CAN bus (or as an slcan pty)", __doc__)
     p.add_argument("--slcan", action="store_true",
                    help="present the device as an slcan (Lawicel) adapter on a pty instead of joining a bus")
     p.add_argument("--slcan-link", metavar="PATH", help="with --slcan: also make a symlink PATH to the pty")

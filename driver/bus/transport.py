@@ -76,6 +76,14 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
                    help="socketcand on 127.0.0.1: start an in-process hub if none is listening")
 
 
+def add_bus_command(sub, name: str, help: str, description: str | None) -> argparse.ArgumentParser:
+    """A ``haptics`` subcommand that talks to a bus: its parser, with the standard bus options."""
+    p = sub.add_parser(name, help=help, description=description,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_args(p)
+    return p
+
+
 def node_ids(args: argparse.Namespace | None = None) -> NodeIds:
     base = getattr(args, "node_base", None)
     return NodeIds() if base is None else NodeIds(base)

@@ -124,11 +124,10 @@ def _bus_argv(args: argparse.Namespace) -> list[str]:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from driver.bus.transport import add_bus_args
+    from driver.bus.transport import add_bus_command
 
-    p = sub.add_parser("daemon", help="run the 1 kHz control loop (Kalman velocity, observer, controller)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_args(p)
+    p = add_bus_command(sub, "daemon", "run the 1 kHz control loop (Kalman velocity, observer, controller)",
+                        __doc__)
     p.add_argument("--config", metavar="FILE.toml",
                    help="daemon configuration (see driver/example_daemon.toml; default: all defaults)")
     p.add_argument("--telemetry", metavar="PATH", help="write telemetry to PATH (.npz or .csv)")

@@ -23,6 +23,18 @@ def sensing_label(res) -> str:
     return f"{sensing.encoder_bits}-bit encoders, {sensing.kind}"
 
 
+def _finish(fig, ax, r0, path: str | Path, dpi: int) -> Path:
+    """Grid on every panel, the scenario as the title, saved and closed."""
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    scn = r0.scenario
+    fig.suptitle(f"Scenario {scn.id}: {scn.name} ({sensing_label(r0)}, 1 kHz)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
 def plot_observer_run(results: list, path: str | Path) -> Path:
     """One PNG: (a–c) F_x,y,z, (d) direction error, (e–g) τ_1,2,3, (h) magnitude error."""
     path = Path(path)
@@ -57,15 +69,8 @@ def plot_observer_run(results: list, path: str | Path) -> Path:
         a.set_xlabel("time [s]")
     ax[3, 1].set_ylim(0, max(1.0, 1.5 * max(
         np.nanpercentile(magnitude_error_pct(r.F_true, r.F_hat), 99) for r in results)))
-    for a in ax.flat:
-        a.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=8, ncol=4, loc="upper right")
-    scn = r0.scenario
-    fig.suptitle(f"Scenario {scn.id}: {scn.name} ({sensing_label(r0)}, 1 kHz)", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, r0, path, dpi=110)
 
 
 def plot_control_run(results: list, path: str | Path) -> Path:
@@ -127,19 +132,9 @@ def plot_control_run(results: list, path: str | Path) -> Path:
                                             for r in plain)))
     for a in ax[3]:
         a.set_xlabel("time [s]")
-    for a in ax.flat:
-        a.grid(alpha=0.3)
-    ax[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
-    ax[1, 0].legend(fontsize=7, loc="upper right")
-    ax[2, 0].legend(fontsize=7, loc="upper right")
-    ax[3, 0].legend(fontsize=7, ncol=2, loc="upper right")
-    ax[3, 2].legend(fontsize=7, loc="upper right")
-    scn = r0.scenario
-    fig.suptitle(f"Scenario {scn.id}: {scn.name} ({sensing_label(r0)}, 1 kHz)", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    for a, ncol in ((ax[0, 0], 2), (ax[1, 0], 1), (ax[2, 0], 1), (ax[3, 0], 2), (ax[3, 2], 1)):
+        a.legend(fontsize=7, ncol=ncol, loc="upper right")
+    return _finish(fig, ax, r0, path, dpi=100)
 
 
 def plot_bus_run(t, F_true, F_hat, F_d, scn, estimator: str, path: str | Path) -> Path:

@@ -35,6 +35,22 @@ def _probed_daemon(port: int, scenario: int):
     return bus, daemon
 
 
+def run_probed(scenario: int, faults: FaultConfig, spikes: tuple, duration: float) -> tuple:
+    """The daemon (probed, here) against the device (another process) on a private hub, for
+    ``duration`` s of real time: (the daemon's ProbeBus, the daemon, its summary, the device's
+    result)."""
+    with HubProcess() as hub:
+        bus, daemon = _probed_daemon(hub.port, scenario)
+        dev = Device(hub.port, scenario, faults, spikes, duration).start()
+        try:
+            dev.go()
+            summary = daemon.run(duration=duration - 0.05)
+            res = dev.result()
+        finally:
+            dev.close()
+    return bus, daemon, summary, res
+
+
 def _latest_before(times: np.ndarray, t: int) -> int:
     """Index of the last entry of sorted ``times`` at or before ``t`` (−1: none)."""
     return int(np.searchsorted(times, t, side="right")) - 1
@@ -107,15 +123,7 @@ def run_dup_delay(duration: float = 3.0, duplicate: float = 0.02, seed: int = 3,
         spikes = (Spike("tx", 0.8, 0.004, 0.006), Spike("rx", 1.3, 0.004, 0.006),
                   Spike("tx", 1.8, 0.030, 0.040), Spike("rx", 2.3, 0.030, 0.040))
     cfg = FaultConfig(seed=seed, tx=LinkFaults(duplicate=duplicate), rx=LinkFaults(duplicate=duplicate))
-    with HubProcess() as hub:
-        bus, daemon = _probed_daemon(hub.port, scenario)
-        dev = Device(hub.port, scenario, cfg, tuple(spikes), duration).start()
-        try:
-            dev.go()
-            summary = daemon.run(duration=duration - 0.05)
-            res = dev.result()
-        finally:
-            dev.close()
+    bus, _, summary, res = run_probed(scenario, cfg, tuple(spikes), duration)
     c = summary["client"]
     # host side: the frames it got are the first ones of the device's send log (the hub keeps the
     # order and loses nothing; the device ran a little longer than the daemon)

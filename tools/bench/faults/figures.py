@@ -20,6 +20,16 @@ def _plt():
     return plt
 
 
+def _label(ax, xlabel: str, ylabel: str | None, title: str, **legend) -> None:
+    """Axis labels, title, grid and legend, as every campaign figure has them."""
+    ax.set_xlabel(xlabel)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3, **({"axis": legend.pop("grid_axis")} if "grid_axis" in legend else {}))
+    ax.legend(**{"fontsize": 8, **legend})
+
+
 def _save(fig, path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -39,21 +49,14 @@ def plot_loss(path: str | Path, loss: list[dict], offline: dict | None = None) -
     ax.plot(rates, [r["mean_direction_error_deg"] for r in ok], "o-", label="daemon through the bus")
     if offline is not None:
         ax.axhline(offline["mean_direction_error_deg"], ls="--", color="0.5", label="offline, same sensing")
-    ax.set_xlabel("frame loss each way [%]")
-    ax.set_ylabel("mean direction error [deg]")
-    ax.set_title(f"(a) S{ok[0]['scenario']}: estimate vs random frame loss" if ok else "(a)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _label(ax, "frame loss each way [%]", "mean direction error [deg]",
+           f"(a) S{ok[0]['scenario']}: estimate vs random frame loss" if ok else "(a)")
     for r in (ok[0], ok[-1]) if ok else ():
         e = direction_error_deg(r["_F_true"], r["_F_hat"])
         w = 50  # 50 ms moving mean over the controlled samples
         sm = np.convolve(e, np.ones(w) / w, mode="same")
         bx.plot(r["_t"], sm, lw=1.0, label=f"{100 * r['rate']:g} % loss")
-    bx.set_xlabel("device time [s]")
-    bx.set_ylabel("direction error, 50-sample mean [deg]")
-    bx.set_title("(b) over the run")
-    bx.grid(alpha=0.3)
-    bx.legend(fontsize=8)
+    _label(bx, "device time [s]", "direction error, 50-sample mean [deg]", "(b) over the run")
     return _save(fig, path)
 
 
@@ -72,11 +75,9 @@ def plot_kill(path: str | Path, kill: dict, window_ms: tuple[float, float] = (-3
         ax.axvline((r["_t_last"] - r["_t_kill"]) / 1e6, ls=":", color=line.get_color(), lw=1.0)
     ax.axvline(0.0, color="k", lw=1.2)
     ax.axvspan(0.0, 10.0, color="0.9", zorder=0, label="kill + 10 ms")
-    ax.set_xlabel("time from SIGKILL [ms]  (dotted: the last command the node applied before its watchdog)")
-    ax.set_ylabel("largest coil drive current [mA]")
-    ax.set_title("Daemon killed: the brake node's 5 ms watchdog zeroes the currents")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _label(ax, "time from SIGKILL [ms]  (dotted: the last command the node applied before its watchdog)",
+           "largest coil drive current [mA]",
+           "Daemon killed: the brake node's 5 ms watchdog zeroes the currents")
     return _save(fig, path)
 
 
@@ -101,10 +102,9 @@ def plot_reboot(path: str | Path, reboot: dict, window_ms: tuple[float, float] =
                label=f"resynchronised: {reboot['reboot_resync_ms']:.1f} ms")
     ax.set_yticks([0, 1, 2], ["sent", "ignored\n(booting)", "accepted"])
     ax.set_ylim(-0.6, 2.6)
-    ax.set_xlabel("time from the reboot [ms]")
-    ax.set_title("Node reboot mid-run: commands ignored while the node boots, then accepted")
-    ax.grid(alpha=0.3, axis="x")
-    ax.legend(fontsize=7, loc="center right")
+    _label(ax, "time from the reboot [ms]", None,
+           "Node reboot mid-run: commands ignored while the node boots, then accepted",
+           grid_axis="x", fontsize=7, loc="center right")
     return _save(fig, path)
 
 
@@ -124,11 +124,9 @@ def plot_spikes(path: str | Path, dup: dict) -> Path:
     for s in dup["spikes"]:
         color = "tab:orange" if s["link"] == "tx" else "tab:green"
         ax.axvspan(s["start"], s["start"] + s["length"], color=color, alpha=0.3, lw=0)
-    ax.set_xlabel("device time [s]  (orange: spike on the device's frames, green: on the host's)")
-    ax.set_ylabel("samples behind the newest")
-    ax.set_title(f"ENCODER frames with {100 * dup['duplicate']:g} % duplicates and delay spikes")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _label(ax, "device time [s]  (orange: spike on the device's frames, green: on the host's)",
+           "samples behind the newest",
+           f"ENCODER frames with {100 * dup['duplicate']:g} % duplicates and delay spikes")
     return _save(fig, path)
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from firmware_sim.faults import FaultConfig, RebootFaults
-from tools.bench.faults.dup_delay import _latest_before, _probed_daemon, map_commands
-from tools.bench.faults.harness import _V, IDS, Device, HubProcess
+from tools.bench.faults.dup_delay import _latest_before, map_commands, run_probed
+from tools.bench.faults.harness import _V, IDS
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -36,15 +36,7 @@ def run_reboot(at: float = 1.0, node: str = "both", duration: float = 2.0, scena
     from driver.telemetry import FLAG_RESYNC
 
     cfg = FaultConfig(reboot=RebootFaults(at=(at,), node=node))
-    with HubProcess() as hub:
-        bus, daemon = _probed_daemon(hub.port, scenario)
-        dev = Device(hub.port, scenario, cfg, (), duration).start()
-        try:
-            dev.go()
-            summary = daemon.run(duration=duration - 0.05)
-            res = dev.result()
-        finally:
-            dev.close()
+    bus, daemon, summary, res = run_probed(scenario, cfg, (), duration)
     if not res["reboots"]:
         raise RuntimeError("the device did not reboot")
     t_r, k_r = res["reboots"][0][0], res["reboots"][0][1]
