@@ -77,6 +77,7 @@ class DaemonConfig:
     telemetry_path: str | None = None
     telemetry_capacity: int = 16384
     telemetry_every: float = 0.1
+    telemetry_keep: int = 60_000  # rows kept in memory when there is no telemetry path
     source: str = "<defaults>"
 
     # ------------------------------------------------------------------ derived
@@ -212,6 +213,7 @@ KEYS: tuple[Key, ...] = (
     Key("telemetry", "path", "telemetry_path", _telemetry_path),
     Key("telemetry", "capacity", "telemetry_capacity", lambda v, k: _integer(v, k, 64, 1 << 24, " (rows)")),
     Key("telemetry", "every", "telemetry_every", _positive),
+    Key("telemetry", "keep", "telemetry_keep", lambda v, k: _integer(v, k, 1, 1 << 24, " (rows)")),
 )
 _SECTIONS: dict[str, set[str]] = {}
 for _k in KEYS:

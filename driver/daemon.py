@@ -128,7 +128,8 @@ class Daemon:
         path = telemetry if telemetry is not None else cfg.telemetry_path
         self.telemetry_path = None if path is None else Path(path)
         self.writer = TelemetryWriter(self.ring, self.telemetry_path, every=cfg.telemetry_every,
-                                      callback=self._status_tick, callback_every=cfg.status_every)
+                                      callback=self._status_tick, callback_every=cfg.status_every,
+                                      keep=cfg.telemetry_keep)
         self.recorders = list(recorders)
         self.say = status or (lambda line: None)
         self._stop = threading.Event()
@@ -169,7 +170,8 @@ class Daemon:
         return self._stop.is_set()
 
     def telemetry(self) -> dict[str, np.ndarray]:
-        """The rows kept in memory (no telemetry path), one array per quantity."""
+        """The rows kept in memory (no telemetry path: the newest ``telemetry.keep``), one array per
+        quantity."""
         return self.writer.arrays()
 
     def warm_up(self, n: int = 200) -> None:
@@ -384,6 +386,7 @@ class Daemon:
             "reboots_noticed": self.client.reboots,
             "telemetry_rows": self.writer.rows_written,
             "telemetry_dropped": self.writer.dropped,
+            "telemetry_forgotten": self.writer.forgotten,
             "send_errors": self.client.send_errors,
             "step_errors": self.step_errors,
             "client": self.client.counters(),

@@ -10,10 +10,12 @@ appends them raw (float64, ``ndarray.tofile``: tens of µs, so the writer holds 
 briefly) to ``PATH.part``; at close that file becomes ``.npz`` (one array per quantity: ``t``,
 ``theta`` (n, 3), ...) or ``.csv`` (header + rows). Text formatting during the run would hold the
 GIL for milliseconds per drain and delay the loop. After a crash ``PATH.part`` holds every row
-drained so far: ``np.fromfile(part).reshape(-1, len(columns()))``. With no path it keeps
-them in memory (:meth:`TelemetryWriter.arrays`), for the in-process API and tests. If the writer
-falls more than a ring behind, the oldest rows are lost and counted (``dropped``), never the loop
-blocked. The thread can also run a periodic callback (the daemon's status line).
+drained so far: ``np.fromfile(part).reshape(-1, len(columns()))``. With no path it keeps the
+newest ``keep`` rows in memory (:meth:`TelemetryWriter.arrays`), for the in-process API and tests:
+a window preallocated (and touched) at start, so a daemon that runs for days holds a constant
+amount of memory; older rows are counted (``forgotten``). If the writer falls more than a ring
+behind, the oldest rows are lost and counted (``dropped``), never the loop blocked. The thread can
+also run a periodic callback (the daemon's status line).
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ FIELDS: tuple[tuple[str, int], ...] = (
 #: glitch (the last good angles were used)
 FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH = 1, 2, 4, 8
 FORMATS = (".npz", ".csv")
+#: rows kept in memory without a telemetry path: 60 s at 1 kHz (60000 × 34 float64 ≈ 16 MB)
+KEEP_ROWS = 60_000
 
 
 def columns(fields: Sequence[tuple[str, int]] = FIELDS) -> list[str]:
@@ -141,7 +145,8 @@ class TelemetryWriter:
     """Drains a ring every ``every`` s to ``path`` (.npz/.csv) or to memory (``path=None``)."""
 
     def __init__(self, ring: TelemetryRing, path: str | os.PathLike | None = None, every: float = 0.1,
-                 callback: Callable[[], None] | None = None, callback_every: float = 0.0) -> None:
+                 callback: Callable[[], None] | None = None, callback_every: float = 0.0,
+                 keep: int = KEEP_ROWS) -> None:
         self.ring = ring
         self.path = None if path is None else Path(path)
         if self.path is not None and self.path.suffix.lower() not in FORMATS:
@@ -151,8 +156,13 @@ class TelemetryWriter:
         self.callback_every = float(callback_every)
         self.rows_written = 0
         self.dropped = 0
+        if keep < 1:
+            raise ValueError(f"telemetry: rows kept in memory must be ≥ 1, got {keep!r}")
+        self.keep = int(keep)
+        #: the in-memory window (no path): allocated at start(), the newest row at _mem_next - 1
+        self._mem: np.ndarray | None = None
+        self._mem_next = 0
         self.error: BaseException | None = None
-        self._chunks: list[np.ndarray] = []
         self._next = 0
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -161,8 +171,15 @@ class TelemetryWriter:
         self._closed = False
 
     # ------------------------------------------------------------------ life cycle
+    @property
+    def forgotten(self) -> int:
+        """Rows written but no longer in the in-memory window (no path)."""
+        return 0 if self.path is not None else max(0, self.rows_written - self.keep)
+
     def start(self) -> TelemetryWriter:
-        if self.path is not None:
+        if self.path is None:
+            self._mem = np.full((self.keep, self.ring.width), np.nan)  # touched now: RSS stays put
+        else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = open(self._part, "wb")  # noqa: SIM115 (closed in close())
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
@@ -215,12 +232,22 @@ class TelemetryWriter:
             if len(rows) == 0:
                 return 0
             if self._fh is None:
-                self._chunks.append(rows)
+                self._remember(rows)
             else:
                 rows.tofile(self._fh)
                 self._fh.flush()
             self.rows_written += len(rows)
             return len(rows)
+
+    def _remember(self, rows: np.ndarray) -> None:
+        if self._mem is None:  # drained without start(): allocate now
+            self._mem = np.full((self.keep, self.ring.width), np.nan)
+        rows = rows[-self.keep:]
+        a = self._mem_next % self.keep
+        first = min(len(rows), self.keep - a)
+        self._mem[a:a + first] = rows[:first]
+        self._mem[:len(rows) - first] = rows[first:]
+        self._mem_next += len(rows)
 
     def _finish(self) -> None:
         raw = np.fromfile(self._part, dtype=np.float64).reshape(-1, self.ring.width)
@@ -233,10 +260,16 @@ class TelemetryWriter:
         self._part.unlink()
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything kept in memory so far (``path=None``), one array per quantity."""
+        """The rows kept in memory (``path=None``; the newest ``keep``), oldest first, one array per
+        quantity."""
         with self._lock:
-            rows = (np.concatenate(self._chunks) if self._chunks
-                    else np.zeros((0, self.ring.width)))
+            n = min(self.rows_written, self.keep)
+            if self._mem is None or n == 0:
+                rows = np.zeros((0, self.ring.width))
+            else:
+                end = self._mem_next % self.keep
+                idx = (np.arange(end - n, end)) % self.keep
+                rows = self._mem[idx]
         return split(rows, self.ring.fields)
 
 

@@ -115,3 +115,36 @@ def test_part_file_holds_every_drained_row_while_running(tmp_path) -> None:
     np.testing.assert_array_equal(part, np.array([row(i) for i in range(9)]))  # row 9 still open
     writer.close()
     assert len(load(path)["t"]) == 10
+
+
+def test_writer_in_memory_keeps_a_bounded_window_of_the_newest_rows() -> None:
+    """Without a path the writer holds the newest ``keep`` rows and no more, whatever the run's
+    length; each row is exactly the one written (wrap-around included)."""
+    ring = TelemetryRing(64)
+    writer = TelemetryWriter(ring, None, every=3600.0, keep=100).start()  # drained by hand below
+    assert writer._mem is not None
+    held = writer._mem.nbytes
+    written = 0
+    for chunk in (30, 50, 40, 63, 7, 63):  # crosses the window's end several times
+        for _ in range(chunk):
+            ring.write(*row(written))
+            written += 1
+        writer.drain()
+        assert writer._mem.nbytes == held  # nothing grows
+    ring.commit()
+    writer.drain()
+    writer.close()
+    t = writer.arrays()["t"]
+    assert writer.rows_written == written == 253 and writer.forgotten == 153
+    assert t.tolist() == [float(i) for i in range(153, 253)]  # the newest 100, oldest first
+    theta = writer.arrays()["theta"]
+    np.testing.assert_array_equal(theta[:, 0], np.array([row(i)[4] for i in range(153, 253)]))
+
+
+def test_writer_in_memory_short_run_returns_every_row() -> None:
+    ring = TelemetryRing(64)
+    writer = TelemetryWriter(ring, None, every=3600.0, keep=1000).start()
+    for i in range(10):
+        ring.write(*row(i))
+    writer.close()
+    assert writer.arrays()["t"].tolist() == [float(i) for i in range(10)] and writer.forgotten == 0

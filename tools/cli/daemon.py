@@ -130,7 +130,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         __doc__)
     p.add_argument("--config", metavar="FILE.toml",
                    help="daemon configuration (see driver/example_daemon.toml; default: all defaults)")
-    p.add_argument("--telemetry", metavar="PATH", help="write telemetry to PATH (.npz or .csv)")
+    p.add_argument("--telemetry", metavar="PATH",
+                   help="write telemetry to PATH (.npz or .csv); without it only the newest "
+                        "[telemetry] keep rows (default 60000, 60 s at 1 kHz) are held in memory")
     p.add_argument("--log-can", metavar="FILE", help="record the bus traffic (.asc, .blf, .log, .csv)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--cycles", type=int, metavar="N", help="stop after N control cycles")
