@@ -3,6 +3,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from tools.cli import main
 
 
@@ -51,11 +53,30 @@ def test_unknown_builtin_scenario_is_rejected():
     assert main(["report", "--scenarios", "99", "--quiet"]) == 2
 
 
-def test_bench_offline_writes_realtime_factor(tmp_path):
-    out = tmp_path / "b.json"
-    assert main(["bench", "offline", "--json", str(out), "--repeats", "1", "--scenario", "1"]) == 0
-    doc = json.loads(out.read_text())
-    assert doc["realtime_factor"] > 1.0  # loose: the ≥ 10× target is checked by the benchmark itself
+def test_bench_offline_writes_realtime_factor_and_compares_with_a_saved_run(tmp_path, capsys):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    quick = ["--duration", "0.3", "--estimators", "momentum,jkf", "--min-runs", "2", "--max-runs", "3"]
+    assert main(["bench", "offline", "--json", str(a), *quick, "--scenario", "1"]) == 0
+    doc = json.loads(a.read_text())
+    assert doc["realtime_factor"] > 1.0  # loose: the targets are checked by the benchmark itself
+    runs = doc["runs_by_estimator"]["jkf"]
+    assert 2 <= runs["runs"] <= 3 and runs["min"] <= runs["median"] <= runs["max"]
+    assert doc["realtime_factor"] == min(doc["realtime_factor_by_estimator"].values())
+    assert doc["machine_ref_us"]["python"] > 0
+    capsys.readouterr()
+    assert main(["bench", "offline", "--json", str(b), *quick, "--scenario", "1", "--compare", str(a)]) == 0
+    cmp = json.loads(b.read_text())["compare"]
+    new, old = json.loads(b.read_text()), doc
+    r = cmp["cases"]["free/jkf"]
+    want = (new["realtime_factor_by_estimator"]["jkf"] * new["machine_ref_us"]["python"]) / (
+        old["realtime_factor_by_estimator"]["jkf"] * old["machine_ref_us"]["python"])
+    assert abs(r["ratio"] - want) < 1e-3 and "free/jkf" in capsys.readouterr().err
+    for bad in (tmp_path / "missing.json", tmp_path / "a.json.txt"):
+        bad.parent.mkdir(exist_ok=True)
+        if bad.suffix == ".txt":
+            bad.write_text('{"no": "reference"}')
+        with pytest.raises(SystemExit, match="--compare"):  # before any run
+            main(["bench", "offline", *quick, "--compare", str(bad)])
 
 
 def test_bench_loop_writes_the_issue_schema(tmp_path):

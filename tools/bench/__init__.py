@@ -5,7 +5,8 @@ Each benchmark is a function ``run(args) -> dict`` registered in ``BENCHES`` as
 (same module, named ``add_<function>_args``), and give its own markdown table through
 ``markdown_<function>(result) -> str`` (otherwise ``--markdown`` lists every number of the JSON).
 Numbers are medians / p99 of one run on this machine: compare ratios measured in one run, not
-absolute values across machines.
+absolute values across machines. Every JSON also carries ``machine_ref_us`` and ``stages_us``
+(:mod:`tools.bench.reference`): the machine's speed in that run, and one host cycle stage by stage.
 """
 
 from __future__ import annotations
@@ -91,8 +92,14 @@ def run(args) -> int:
         except MarkdownTargetError as err:
             print(f"haptics bench: error: {err}", file=sys.stderr)
             return 2
+    from tools.bench.reference import machine_ref_us, stages_us
+
     fn, _ = _resolve(args.bench_spec)
+    ref = machine_ref_us()  # before the bench, in the same run: a day's machine speed
     result = fn(args)
+    if isinstance(result, dict):
+        result.setdefault("machine_ref_us", ref)
+        result.setdefault("stages_us", stages_us())
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
