@@ -8,6 +8,10 @@ bench itself, both peers on python-can's stock ``socketcand`` client with ``tcp_
   with all three pinned to one CPU (``--cpu``; skip with ``--no-pin``), because on this 2-vCPU VM a
   wake-up on the other CPU costs about 40 µs (raw TCP ping-pong: ~85 µs across CPUs, ~7 µs on one).
   ``hub_rtt_us_p50``/``_p99`` are the better run; ``hub_rtt_pinned_cpu`` says whether it was pinned.
+- The floor: ``raw_tcp_rtt_us_p50``/``_p99``, the same ping-pong between this process and a bare
+  TCP echo process (no hub, no python-can), in the same run and the same placements;
+  ``hub_rtt_ratio_to_raw`` is the hub's p50 over it (the hub adds a hop each way: 2 is a relay
+  that costs nothing but its hops).
 - Throughput: the peer sends ``--burst`` frames back to back; frames/s from the first to the last one
   received by the bench, and how many were lost.
 - Bus load: the protocol's steady-state schedule (DBC cycle times, worst-case bit stuffing) with and
@@ -69,6 +73,57 @@ def _play_schedule(bus: can.BusABC, seconds: float) -> None:
             frames += [(ids.heartbeat_encoder, hb), (ids.heartbeat_brake, hb)]
         for can_id, data in frames:
             bus.send(can.Message(arbitration_id=can_id, is_extended_id=False, data=data))
+
+
+def raw_echo(port: int) -> int:
+    """A bare TCP echo process: the floor the hub's round trip is compared with."""
+    import socket
+
+    with socket.create_server(("127.0.0.1", port)) as ls:
+        print(f"ready {ls.getsockname()[1]}", flush=True)
+        conn, _ = ls.accept()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        with conn:
+            while data := conn.recv(4096):
+                conn.sendall(data)
+    return 0
+
+
+def _raw_rtt(port: int, samples: int) -> list[float]:
+    import socket
+
+    line = b"< frame 7F1 1700000000.000000 00000000 >"  # what the hub sends back, byte for byte
+    with socket.create_connection(("127.0.0.1", port)) as s:
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        out = []
+        for i in range(samples + 200):
+            t0 = time.perf_counter_ns()
+            s.sendall(line)
+            got = 0
+            while got < len(line):
+                got += len(s.recv(4096))
+            if i >= 200:
+                out.append((time.perf_counter_ns() - t0) / 1e3)
+    return out
+
+
+def _raw_floor(samples: int, cpu: int | None) -> list[float]:
+    """RTT to a bare echo child; with ``cpu``, both pinned there (as the pinned hub run is)."""
+    child = subprocess.Popen([sys.executable, "-u", "-m", "tools.bench.bus", "--raw-echo", "0"], cwd=ROOT,
+                             stdout=subprocess.PIPE, text=True)
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    try:
+        assert child.stdout is not None
+        port = int(child.stdout.readline().split()[1])
+        if cpu is not None and mine is not None:
+            for pid in (0, child.pid):
+                os.sched_setaffinity(pid, {cpu})
+        return _raw_rtt(port, samples)
+    finally:
+        if cpu is not None and mine is not None:
+            os.sched_setaffinity(0, mine)
+        child.kill()
+        child.wait(timeout=5)
 
 
 def peer(port: int) -> int:
@@ -204,6 +259,8 @@ def run(args: argparse.Namespace) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             measured = _capture(bus, capture_s, Path(tmp) / "schedule.blf")
         pinned_cpu, rtts_pinned = _pinned_rtt(bus, samples, [hub.pid, peer_proc.pid], args)
+        raw = _raw_floor(samples, None)
+        raw_pinned = _raw_floor(samples, pinned_cpu) if pinned_cpu is not None else []
         _cmd(bus, QUIT_ID)
         peer_proc.wait(timeout=10)
     finally:
@@ -218,12 +275,19 @@ def run(args: argparse.Namespace) -> dict:
                     proc.kill()
     steady = busload.schedule_load()
     debug = busload.schedule_load(truth=True)
-    best = rtts_pinned if rtts_pinned and statistics.median(rtts_pinned) < statistics.median(rtts) else rtts
+    pinned_best = bool(rtts_pinned) and statistics.median(rtts_pinned) < statistics.median(rtts)
+    best, raw_best = (rtts_pinned, raw_pinned) if pinned_best else (rtts, raw)
     return {
         # headline: the better of the two runs below, `hub_rtt_pinned_cpu` says which
         "hub_rtt_us_p50": round(statistics.median(best), 1),
         "hub_rtt_us_p99": round(_pct(best, 0.99), 1),
-        "hub_rtt_pinned_cpu": pinned_cpu if best is rtts_pinned else None,
+        "hub_rtt_pinned_cpu": pinned_cpu if pinned_best else None,
+        # the floor in the same placement, and the hub's ratio to it
+        "raw_tcp_rtt_us_p50": round(statistics.median(raw_best), 1),
+        "raw_tcp_rtt_us_p99": round(_pct(raw_best, 0.99), 1),
+        "hub_rtt_ratio_to_raw": round(statistics.median(best) / statistics.median(raw_best), 2),
+        "raw_tcp_rtt_us_p50_unpinned": round(statistics.median(raw), 1),
+        "raw_tcp_rtt_us_p50_one_cpu": round(statistics.median(raw_pinned), 1) if raw_pinned else None,
         "hub_rtt_us_p50_unpinned": round(statistics.median(rtts), 1),
         "hub_rtt_us_p99_unpinned": round(_pct(rtts, 0.99), 1),
         "hub_rtt_us_max_unpinned": round(max(rtts), 1),
@@ -249,5 +313,7 @@ def run(args: argparse.Namespace) -> dict:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--peer":
         sys.exit(peer(int(sys.argv[2])))
+    if len(sys.argv) == 3 and sys.argv[1] == "--raw-echo":
+        sys.exit(raw_echo(int(sys.argv[2])))
     print("usage: haptics bench bus --json PATH", file=sys.stderr)
     sys.exit(2)
