@@ -79,6 +79,7 @@ class DaemonConfig:
     telemetry_every: float = 0.1
     telemetry_keep: int = 60_000  # rows kept in memory when there is no telemetry path
     source: str = "<defaults>"
+    given: frozenset[str] = frozenset()  # the "section.key" names the document set explicitly
 
     # ------------------------------------------------------------------ derived
     @property
@@ -307,6 +308,7 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         sec = secs[key.section]
         if key.name in sec:
             kw[key.field] = key.parse(sec[key.name], f"{key.section}.{key.name}")
+    kw["given"] = frozenset(f"{s}.{k}" for s, sec in secs.items() for k in sec)
     # checks across keys
     dt = kw.get("dt", DaemonConfig.dt)
     if kw.get("stale_limit", DaemonConfig.stale_limit) < dt:

@@ -36,6 +36,7 @@ _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from driver.bus.placement import add_placement_arg
     from driver.bus.transport import add_bus_command  # the shell around the emulator; the nodes never see it
 
     p = add_bus_command(sub, "sim", "run the device emulator on a CAN bus (or as an slcan pty)", __doc__)
@@ -50,9 +51,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lead", type=float, default=None, metavar="S",
                    help="real time: compute each sample S s before its deadline, send it AT the deadline "
                    "(default 0.0004, at most 0.4 periods; later commands count for the next sample)")
-    p.add_argument("--spin", type=float, default=0.0, metavar="S",
+    p.add_argument("--spin", type=float, default=None, metavar="S",
                    help="real time: poll the bus without blocking for the last S s before computing "
-                   "(default 0: block); a blocked process wakes up to ~0.4 ms late on a VM")
+                   "(default: the placement's, 0.6 ms shared, 0.55 ms apart, 0 off); a blocked process "
+                   "wakes up to ~0.4 ms late on a VM")
+    add_placement_arg(p, "sim")
     p.add_argument("--scenario", default="1", metavar="ID", help="scenario id (default 1)")
     p.add_argument("--scenario-file", metavar="FILE.toml",
                    help="take the scenario from this file instead of the paper's scenarios")
@@ -98,6 +101,28 @@ def _status(emu: Emulator, wall: float) -> str:
     return text
 
 
+def _place(args: argparse.Namespace) -> str:
+    """Pin this process (the emulator thread inherits it) as the placement says and set its --spin;
+    returns the status line. A lockstep or slcan device takes no placement (it blocks on the host)."""
+    from driver.bus import placement
+
+    kind = args.placement or placement.default_kind()
+    if args.lockstep or args.slcan:
+        kind = "off"
+    try:
+        p = placement.choose(kind)
+    except ValueError as err:
+        print(f"haptics sim: --placement {kind}: {err}; running unplaced", file=sys.stderr)
+        p = placement.choose("off")
+    if args.spin is None:
+        args.spin = p.sim_spin
+    line = p.describe("sim") if p.kind != "off" else (
+        "placement off: the emulator blocks on the host's commands" if args.lockstep else p.describe("sim"))
+    for w in placement.apply_to_process(p.companion_cpus(), p.sim_priority):
+        line += f"; warning: {w}"
+    return line
+
+
 def run(args: argparse.Namespace) -> int:
     from driver.bus.transport import BusOpenError, node_ids, open_bus
 
@@ -119,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     except (BusOpenError, OSError) as err:
         print(f"haptics sim: {err}", file=sys.stderr)
         return 2
+    placed = _place(args)
     try:
         clock = "lockstep" if args.lockstep else RealTimeClock(scn.dt, lead=args.lead, spin=args.spin)
         emu = Emulator(bus, scn, ids=node_ids(args), clock=clock,
@@ -134,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
           f"0x{emu.ids.base:03X}, {where}", flush=True)
     if args.slcan:
         print(f"haptics sim: connect with --interface slcan --channel {bus.path}", flush=True)
+    print(f"haptics sim: {placed}", flush=True)
 
     stop = threading.Event()
 

@@ -1,6 +1,10 @@
 import itertools
 import os
 
+# the `haptics` processes tests start run unplaced (no pinning, no SCHED_FIFO, no spinning
+# emulator) unless a test asks: see driver/bus/placement.py and tests/test_placement.py
+os.environ.setdefault("HAPTICS_PLACEMENT", "off")
+
 import can
 import numpy as np
 import pytest

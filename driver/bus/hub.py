@@ -523,6 +523,9 @@ def add_parser(sub) -> None:
     p.add_argument("--channel", default=DEFAULT_CHANNEL,
                    help=f"bus name clients open (default {DEFAULT_CHANNEL})")
     p.add_argument("-v", "--verbose", action="store_true", help="log connects and disconnects")
+    from driver.bus.placement import add_placement_arg
+
+    add_placement_arg(p, "hub")
     p.set_defaults(func=run)
 
 
@@ -539,6 +542,17 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: hub.stop())
     print(f"haptics hub: listening on {HOST}:{hub.port}, channel {hub.channel} "
           f"(python-can: interface=socketcand host={HOST} port={hub.port} channel={hub.channel})", flush=True)
+    from driver.bus import placement
+
+    try:
+        placed = placement.choose(getattr(args, "placement", None) or placement.default_kind())
+    except ValueError as err:
+        print(f"haptics hub: --placement: {err}; running unplaced", flush=True)
+        placed = placement.choose("off")
+    line = placed.describe("hub")
+    for w in placement.apply_to_process(placed.companion_cpus(), placed.hub_priority):
+        line += f"; warning: {w}"
+    print(f"haptics hub: {line}", flush=True)
     try:
         hub.serve_forever()
     except KeyboardInterrupt:

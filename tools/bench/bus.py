@@ -155,7 +155,8 @@ def peer(port: int) -> int:
 
 
 def _start_hub() -> tuple[subprocess.Popen, int]:
-    hub = subprocess.Popen([sys.executable, "-u", "-m", "tools.cli", "hub", "--port", "0"], cwd=ROOT,
+    hub = subprocess.Popen([sys.executable, "-u", "-m", "tools.cli", "hub", "--port", "0",
+                            "--placement", "off"], cwd=ROOT,
                            stdout=subprocess.PIPE, text=True)
     assert hub.stdout is not None
     line = hub.stdout.readline()

@@ -46,6 +46,7 @@ import sys
 import time
 from pathlib import Path
 
+from driver.bus.placement import APART, SHARED
 from tools.bench import cpu_census
 from tools.cli.children import stop_child
 
@@ -53,9 +54,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 #: placement defaults, each measured on the 2-vCPU VM (README, bench loop)
-PLACEMENTS = ("shared", "apart")
-SHARED = {"rt_priority": 10, "spin": 0.0, "sim_spin": 0.0006}
-APART = {"rt_priority": 0, "spin": 0.0009, "sim_spin": 0.00055}
+PLACEMENTS = ("shared", "apart")  # the table (SHARED, APART) is driver.bus.placement's, the CLIs' too
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
@@ -110,7 +109,8 @@ def _spawn(args: list[str], rt_priority: int = 0, cpus: set[int] | None = None) 
     process runs at), on ``cpus`` if given."""
     from driver.bus.rt import set_fifo
 
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # the bench places its children itself: their own --placement stays off
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HAPTICS_PLACEMENT": "off"}
 
     def setup() -> None:  # runs in the child before exec; a refusal leaves it as it was
         try:

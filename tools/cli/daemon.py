@@ -124,6 +124,7 @@ def _bus_argv(args: argparse.Namespace) -> list[str]:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from driver.bus.placement import add_placement_arg
     from driver.bus.transport import add_bus_command
 
     p = add_bus_command(sub, "daemon", "run the 1 kHz control loop (Kalman velocity, observer, controller)",
@@ -139,17 +140,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rt-priority", type=int, metavar="P",
                    help="run the loop at SCHED_FIFO priority P (falls back with a warning)")
     p.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N (falls back with a warning)")
+    add_placement_arg(p, "daemon")
     p.add_argument("--status-every", type=float, metavar="S", help="seconds between status lines (0: none)")
     p.add_argument("--stats-json", metavar="PATH", help="write the exit statistics as JSON")
     p.add_argument("--quiet", action="store_true", help="no status lines (the exit table is still printed)")
     p.set_defaults(func=run)
 
 
+def _placed(cfg, args: argparse.Namespace) -> tuple[dict, str]:
+    """The loop settings the placement chooses (docs: driver/bus/placement.py), except where the
+    config file or the command line set them; and the status line that says so."""
+    from driver.bus import placement
+
+    kind = args.placement or placement.default_kind()
+    prio = args.rt_priority if args.rt_priority is not None else (
+        cfg.rt_priority if "loop.rt_priority" in cfg.given else None)
+    try:
+        p = placement.choose(kind, priority=prio or None)
+    except ValueError as err:
+        from driver.config import ConfigError
+
+        raise ConfigError(f"--placement {kind}: {err}") from None
+    over: dict = {}
+    if p.kind != "off":
+        for key, value in (("rt_priority", p.rt_priority), ("cpu", p.loop_cpu), ("spin", p.spin)):
+            if f"loop.{key}" not in cfg.given:  # the command line's --cpu/--rt-priority win below
+                over[key] = value
+    line = p.describe("daemon")
+    kept = sorted(k for k in ("loop.rt_priority", "loop.cpu", "loop.spin") if k in cfg.given)
+    if kept and p.kind != "off":
+        line += f"; kept from {cfg.source}: {', '.join(kept)}"
+    return over, line
+
+
 def _config(args: argparse.Namespace):
     from driver.config import DaemonConfig, load_config
 
     cfg = load_config(args.config) if args.config else DaemonConfig()
-    over = {}
+    over, args.placement_line = _placed(cfg, args)
     if args.rt_priority is not None:
         over["rt_priority"] = args.rt_priority
     if args.cpu is not None:
@@ -217,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
         scene += f" (scenario {cfg.scene['scenario']})"
     print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}, observer {cfg.observer} "
           f"(gain {cfg.gain():g}), velocity {cfg.velocity_filter}, scene {scene}", flush=True)
+    print(f"haptics daemon: {args.placement_line}", flush=True)
     code = 0
     try:
         daemon.run(n_cycles=args.cycles, duration=args.duration)

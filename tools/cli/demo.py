@@ -156,7 +156,8 @@ def run(args) -> int:
         if hub_is_listening(args.port):
             print(f"using the hub already listening on 127.0.0.1:{args.port}")
         else:
-            hub = subprocess.Popen(_cli("hub", "--port", str(args.port)), cwd=ROOT, env=env,
+            hub = subprocess.Popen(_cli("hub", "--port", str(args.port), "--placement", "off"), cwd=ROOT,
+                                   env=env,
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             _wait_listening(args.port, hub)
             print(f"started a hub on 127.0.0.1:{args.port} (channel vcan0)")
