@@ -26,11 +26,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from estimator.force_approx import NORMAL_WEIGHT
 from estimator.params import PAPER, DeviceParams
 from estimator.registry import JOINT_STATE, NAMES, default_gain, make_estimator, spec
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
-from estimator.scenes import ProfileScene, Sphere, Viscous, Wall
+from estimator.scene_spec import SURFACE_KEYS, SceneError, build_surface, parse_surface
+from estimator.scenes import ProfileScene
 
 
 class ConfigError(ValueError):
@@ -41,13 +41,8 @@ JKF_KINDS = JOINT_STATE  # estimator/jump_kf.py: fixed rules, no gain
 OBSERVERS = NAMES  # estimator.registry
 FILTERS = ("kalman", "difference")
 SCENES = ("none", "profile", "wall", "sphere", "viscous")
-_SCENE_KEYS = {
-    "none": set(),
-    "profile": {"scenario", "scenario_file"},
-    "wall": {"point", "normal", "normal_weight", "margin", "damping"},
-    "sphere": {"center", "radius", "inside", "normal_weight", "margin", "damping"},
-    "viscous": {"b"},
-}
+#: estimator.scene_spec's vocabulary, and the daemon's own profile scene
+_SCENE_KEYS = {**SURFACE_KEYS, "profile": {"scenario", "scenario_file"}}
 @dataclass(frozen=True)
 class DaemonConfig:
     # [device]
@@ -94,7 +89,7 @@ class DaemonConfig:
         if t == "none":
             return False
         if t == "profile":
-            return not self.scenario.desired.is_zero  # type: ignore[union-attr]
+            return self.scenario.controlled  # type: ignore[union-attr]
         return True
 
     def params(self) -> DeviceParams:
@@ -139,12 +134,6 @@ def _choice(v: Any, key: str, options: tuple[str, ...]) -> str:
     if v not in options:
         raise _fail(key, "one of " + ", ".join(repr(o) for o in options), v)
     return v
-
-
-def _vec3(v: Any, key: str) -> tuple[float, float, float]:
-    if not isinstance(v, list) or len(v) != 3:
-        raise _fail(key, "a list of 3 numbers [m]", v)
-    return tuple(_number(e, f"{key}[{i}]") for i, e in enumerate(v))  # type: ignore[return-value]
 
 
 def _bool(v: Any, key: str) -> bool:
@@ -267,29 +256,11 @@ def _scene(sec: dict) -> dict:
                 raise _fail("scene.scenario_file", "a path (string)", sec["scenario_file"])
             out["scenario_file"] = sec["scenario_file"]
         _scenario(out)  # fail now, not at start-up
-    elif kind in ("wall", "sphere"):
-        need = ("point", "normal") if kind == "wall" else ("center", "radius")
-        for k in need:
-            if k not in sec:
-                raise ConfigError(f"config key 'scene.{k}' is missing: a {kind} scene needs "
-                                  + " and ".join(need))
-        for k in ("point", "normal", "center"):
-            if k in sec:
-                out[k] = _vec3(sec[k], f"scene.{k}")
-        if "radius" in sec:
-            out["radius"] = _number(sec["radius"], "scene.radius", positive=True)
-        if "inside" in sec:
-            out["inside"] = _bool(sec["inside"], "scene.inside")
-        out["normal_weight"] = _number(sec.get("normal_weight", NORMAL_WEIGHT), "scene.normal_weight",
-                                       positive=True)
-        out["margin"] = _number(sec.get("margin", 0.0), "scene.margin")
-        out["damping"] = _number(sec.get("damping", 0.0), "scene.damping", nonneg=True)
-        if kind == "wall" and math.hypot(*out["normal"]) == 0:
-            raise _fail("scene.normal", "a non-zero vector", sec["normal"])
-    elif kind == "viscous":
-        if "b" not in sec:
-            raise ConfigError("config key 'scene.b' is missing: a viscous scene needs b [N·s/m]")
-        out["b"] = _number(sec["b"], "scene.b", nonneg=True)
+    elif kind != "none":
+        try:
+            out = parse_surface(sec, kind)
+        except SceneError as err:
+            raise ConfigError(f"config key 'scene.{err.key}'{err.text}") from None
     return out
 
 
@@ -348,14 +319,10 @@ def make_scene(cfg: DaemonConfig):
     if not cfg.controlled:
         return None
     if s["type"] == "profile":
-        return ProfileScene(cfg.scenario.desired)  # type: ignore[union-attr]
-    common = {k: s[k] for k in ("normal_weight", "margin", "damping")} if s["type"] != "viscous" else {}
+        scn = cfg.scenario  # its desired force of time, or its own scene (S7's wall)
+        return scn.make_scene() or ProfileScene(scn.desired)  # type: ignore[union-attr]
     try:
-        if s["type"] == "wall":
-            return Wall(s["point"], s["normal"], **common)
-        if s["type"] == "sphere":
-            return Sphere(s["center"], s["radius"], inside=s.get("inside", False), **common)
-        return Viscous(s["b"])
+        return build_surface(s)
     except ValueError as err:
         raise ConfigError(f"config section [scene]: {err}") from None
 

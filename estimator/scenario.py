@@ -9,6 +9,8 @@ A scenario file is TOML with one ``[[scenario]]`` table per scenario::
     start = [0.0, 0.0, 0.110]      # start position [m]
     force.z = [{ type = "square", amplitude = 0.4, frequency = 1.0 }]   # operator profile [N]
     desired.z = [{ type = "sine", amplitude = 0.1, frequency = 1.0 }]   # desired force [N]
+    # or, instead of a desired force of time, a scene (the daemon's vocabulary, estimator.scene_spec):
+    # scene = { type = "wall", point = [0.0, 0.0, 0.100], normal = [0.0, 0.0, 1.0] }
     hand = { stiffness = 400.0, damping = 2.0 }   # hand impedance to `rest` (default: start)
     observer = { ndo_gain = 0.02, ndo_best_gain = 0.4, momentum_gain = 5000.0 }
     hysteresis = false
@@ -28,6 +30,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .scene_spec import SURFACE_KEYS, SceneError, build_surface, parse_surface
 from .waveforms import KINDS, Axis, Profile3
 
 
@@ -73,15 +76,27 @@ class Scenario:
     edge_window: float = 0.02  # [s] samples this long after a force edge are "edge" samples
     paper: PaperRow | None = None
     notes: str = ""
+    #: a scene instead of a desired-force profile: a checked estimator.scene_spec dict (wall, sphere,
+    #: viscous), None for the profile (or free motion)
+    scene: dict | None = None
     extra: dict = field(default_factory=dict)
 
     def with_(self, **kw: Any) -> Scenario:
         return dataclasses.replace(self, **kw)
 
+    @property
+    def controlled(self) -> bool:
+        """Does the host run the force-approximation controller (a desired force or a scene)?"""
+        return self.scene is not None or not self.desired.is_zero
+
+    def make_scene(self):
+        """The scene callable for ControlStep (None: the desired profile is passed per step)."""
+        return None if self.scene is None else build_surface(self.scene)
+
 
 _TOP = {
     "id", "name", "duration", "start", "force", "desired", "hand", "observer", "hysteresis",
-    "gravity", "dt", "plant_substeps", "edge_window", "paper", "notes",
+    "gravity", "dt", "plant_substeps", "edge_window", "paper", "notes", "scene",
 }
 _WAVE_KEYS = {
     "sine": {"amplitude", "frequency", "phase", "offset"},
@@ -222,7 +237,26 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
         kw["paper"] = PaperRow(**{k: _num(pr.get(k), f"{w}: paper.{k}") for k in sorted(keys)})
     if "notes" in d:
         kw["notes"] = str(d["notes"])
+    if "scene" in d:
+        kw["scene"] = _scene(d["scene"], w)
+        if "desired" in d and kw["scene"] is not None:
+            raise ScenarioError(f"key '{w}: scene': a scenario has a desired force or a scene, not both")
     return Scenario(**kw)
+
+
+def _scene(v: Any, w: str) -> dict | None:
+    if not isinstance(v, dict):
+        raise ScenarioError(f"key '{w}: scene': expected a table, e.g. {{ type = \"wall\", ... }}, got {v!r}")
+    kind = v.get("type", "none")
+    if kind not in SURFACE_KEYS:
+        raise ScenarioError(f"key '{w}: scene.type': expected one of "
+                            + ", ".join(repr(k) for k in SURFACE_KEYS) + f" (a desired force of time is "
+                            f"the 'desired' table), got {kind!r}")
+    try:
+        spec = parse_surface(v, kind)
+    except SceneError as err:
+        raise ScenarioError(f"key '{w}: scene.{err.key}'{err.text}") from None
+    return None if kind == "none" else spec
 
 
 def parse_scenarios(text: str, source: str = "<string>") -> list[Scenario]:
@@ -254,6 +288,6 @@ def load_scenario_file(path: str | Path) -> list[Scenario]:
 
 
 def paper_scenarios() -> dict[int, Scenario]:
-    """The paper's scenarios S1–S6 (the built-in file), by id."""
+    """The built-in scenarios by id: the paper's S1–S6 and S7 (free motion, a wall, release)."""
     text = resources.files(__package__).joinpath("paper_scenarios.toml").read_text("utf-8")
     return {s.id: s for s in parse_scenarios(text, "paper_scenarios.toml")}

@@ -131,11 +131,12 @@ def run_scenario(
     plant = Plant(params, scn.start, substeps=scn.plant_substeps)
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
-    controlled = not scn.desired.is_zero
+    controlled = scn.controlled
     read = None if sensing.ideal else encoder_reading(sensing)
     # a joint-state estimator (e.g. the augmented Kalman filter) estimates θ̇ itself: build_step drops
     # the velocity filter then
     step = build_step(params, obs, dt=dt, velocity=sensing.velocity_filter(dt), controlled=controlled,
+                      scene=scn.make_scene(),
                       brake_map=host_brake_map(scn, params, compensated, dt) if controlled else None,
                       user_force=user_force)
     # the brake as the commands reach it through the brake node (boot, wire resolution)
