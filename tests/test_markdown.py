@@ -74,3 +74,21 @@ def test_report_markdown_writes_the_rows_it_printed(tmp_path, capsys):
     assert main(["report", "--scenarios", "1", "--estimators", "ndo", "--quiet",
                  "--markdown", f"{doc}#nope"]) == 2
     assert "has no block" in capsys.readouterr().err
+
+
+def test_the_oracle_is_the_best_single_estimator_of_each_row_and_auto_is_measured_against_it():
+    from tools.report.tables import oracles
+
+    def row(sid, est, d, m, comp=False, bits=14):
+        return {"scenario": sid, "estimator": est, "sensing": "encoder_kalman", "encoder_bits": bits,
+                "compensated": comp, "mean_direction_error_deg": d, "mean_magnitude_error_pct": m}
+
+    rows = [row(1, "jkf", 1.0, 3.0), row(1, "jkf_rate", 2.0, 1.0), row(1, "auto", 1.1, 2.0),
+            row(5, "jkf", 4.0, 4.0, comp=True), row(5, "jkf", 1.0, 1.0), row(5, "auto", 0.5, 2.0)]
+    by = {(o["scenario"], o["compensated"]): o for o in oracles(rows)}
+    s1 = by[(1, False)]
+    # chosen by direction; its own magnitude
+    assert s1["estimator"] == "jkf" and s1["mean_magnitude_error_pct"] == 3.0
+    assert abs(s1["ratio"]["direction"] - 1.1) < 1e-12 and abs(s1["ratio"]["magnitude"] - 2.0 / 3.0) < 1e-12
+    assert by[(5, True)]["estimator"] == "jkf" and "auto" not in by[(5, True)]  # no auto row in that group
+    assert by[(5, False)]["ratio"]["direction"] == 0.5  # auto may beat the oracle; auto is never the oracle

@@ -41,7 +41,7 @@ from estimator.sensing import Sensing
 from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
 from tools.report.edge_bound import edge_bound
 from tools.report.rendering import rendering_gap_pct
-from tools.report.tables import format_side_by_side, format_table, markdown
+from tools.report.tables import format_oracles, format_side_by_side, format_table, markdown, oracles
 
 METRIC_KEYS = ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct")
 SENSING_CHOICES = ("ideal", "encoder_kalman", "all")
@@ -231,8 +231,11 @@ def run(args) -> int:
         if scn.hand.stiffness or scn.hand.damping:
             print(f"S{scn.id}: hand impedance {scn.hand.stiffness:g} N/m, {scn.hand.damping:g} N·s/m "
                   "to the start point keeps the motion inside the workspace")
+    orc = oracles(rows)
+    if len({r["estimator"] for r in rows}) > 1:
+        print("\n" + format_oracles(orc))
     doc = {"rows": rows, "realtime_factor": sim_time / wall,
-           "sensing": [sensing_doc(sen) for sen in sensings]}
+           "sensing": [sensing_doc(sen) for sen in sensings], "oracle": orc}
     if ident is not None:
         doc["hysteresis_identification"] = ident
     if args.json:

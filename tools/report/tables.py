@@ -58,6 +58,52 @@ def format_side_by_side(rows: list[dict], sensings: list[Sensing]) -> str:
     return "\n".join(lines)
 
 
+#: the estimator the oracle is the yardstick for (the one configuration for every task)
+UNDER_TEST = "auto"
+
+
+def oracles(rows: list[dict]) -> list[dict]:
+    """Per scenario × sensing × compensation: the best single estimator of that row (the lowest mean
+    direction error, ``auto`` excluded) and its two means; beside it ``auto``'s, if it ran, and
+    their ratios. The price of not knowing the regime is auto / oracle."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["sensing"], r["encoder_bits"], r["compensated"]), []).append(r)
+    out = []
+    for (sid, kind, bits, comp), rs in groups.items():
+        singles = [r for r in rs if r["estimator"] != UNDER_TEST]
+        if not singles:
+            continue
+        best = min(singles, key=lambda r: r["mean_direction_error_deg"])
+        entry = {"scenario": sid, "sensing": kind, "encoder_bits": bits, "compensated": comp,
+                 "estimator": best["estimator"],
+                 "mean_direction_error_deg": best["mean_direction_error_deg"],
+                 "mean_magnitude_error_pct": best["mean_magnitude_error_pct"]}
+        auto = next((r for r in rs if r["estimator"] == UNDER_TEST), None)
+        if auto is not None:
+            entry[UNDER_TEST] = {k: auto[k] for k in ("mean_direction_error_deg", "mean_magnitude_error_pct")}
+            entry["ratio"] = {
+                "direction": auto["mean_direction_error_deg"] / max(best["mean_direction_error_deg"], 1e-12),
+                "magnitude": auto["mean_magnitude_error_pct"] / max(best["mean_magnitude_error_pct"], 1e-12)}
+        out.append(entry)
+    return out
+
+
+def format_oracles(orc: list[dict]) -> str:
+    lines = ["the oracle per scenario (the best single estimator of the row) beside auto:"]
+    for o in orc:
+        sens = "ideal" if o["encoder_bits"] is None else f"{o['encoder_bits']} bit"
+        tag = f"S{o['scenario']}{' comp.' if o['compensated'] else ''} {sens}"
+        line = (f"  {tag:<18} oracle {o['estimator']:<9} {o['mean_direction_error_deg']:6.2f}° "
+                f"{o['mean_magnitude_error_pct']:6.2f} %")
+        if UNDER_TEST in o:
+            a, q = o[UNDER_TEST], o["ratio"]
+            line += (f" | {UNDER_TEST} {a['mean_direction_error_deg']:6.2f}° "
+                     f"{a['mean_magnitude_error_pct']:6.2f} % (×{q['direction']:.2f} / ×{q['magnitude']:.2f})")
+        lines.append(line)
+    return "\n".join(lines)
+
+
 def _sensing_key(s: Sensing) -> tuple[str, int | None]:
     return s.kind, None if s.ideal else s.encoder_bits
 
