@@ -99,7 +99,8 @@ def format_oracles(orc: list[dict]) -> str:
         if UNDER_TEST in o:
             a, q = o[UNDER_TEST], o["ratio"]
             line += (f" | {UNDER_TEST} {a['mean_direction_error_deg']:6.2f}° "
-                     f"{a['mean_magnitude_error_pct']:6.2f} % (×{q['direction']:.2f} / ×{q['magnitude']:.2f})")
+                     f"{a['mean_magnitude_error_pct']:6.2f} % "
+                     f"(×{q['direction']:.2f} / ×{q['magnitude']:.2f})")
         lines.append(line)
     return "\n".join(lines)
 
