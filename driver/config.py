@@ -106,7 +106,8 @@ class DaemonConfig:
         if self.observer_gain is not None:
             return self.observer_gain
         scn = self.scenario
-        return default_gain(self.observer, scn.observer if scn is not None else None)  # type: ignore[return-value]
+        gains = scn.observer if scn is not None else None
+        return default_gain(self.observer, gains, self.encoder_bits)  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------- value checks
@@ -289,8 +290,8 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     if kw.get("frame_timeout", DaemonConfig.frame_timeout) < dt:
         raise _fail("loop.frame_timeout", f"at least one period (loop.dt = {dt} s)", kw.get("frame_timeout"))
     if "observer_gain" in kw and not spec(kw.get("observer", DaemonConfig.observer)).has_gain:
-        raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (its noise rule "
-                          "is fixed, estimator/jump_kf.py); remove the key")
+        raise ConfigError(f"config key 'observer.gain': {kw['observer']} has no gain (a fixed rule sets "
+                          "it, estimator/registry.py); remove the key")
     kw["scene"] = _scene(secs["scene"])
     return DaemonConfig(**kw)
 

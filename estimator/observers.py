@@ -16,6 +16,13 @@ Both observers share one small interface: ``init(terms) -> state`` and
   r = K (p − p(0) − ∫(τ_a + C_corᵀθ̇ − G − c_d θ̇ + r) dt) has decoupled first-order dynamics
   ṙ = K (τ_in − r), gain K in 1/s. The model part of the integral uses the trapezoid rule (the
   brake torque is zero-order held, as applied); r is taken implicitly, stable for every K > 0.
+* ``MomentumLeadObserver`` — the same observer discretised explicitly, the residual of the last
+  samples inside the trapezoid (as Mamedov & Mikhel's ext_observer does it), at K·dt = 1: its
+  error dynamics r_k = u_k + ½ r_{k−1} − ½ r_{k−2} (u the interval-averaged input) have the phase
+  of a half-sample LEAD at low frequency, which cancels the half-sample lag of the interval average.
+  For smoothly varying forces the estimate then has no lag at all (ideal sensing, S2: 0.04° against
+  the implicit form's 0.94°); its poles (|z| = 0.71, complex) ring at force steps (S1 magnitude
+  0.52 % against 0.12 %). Only at K·dt = 1 do the two cancel, so the gain is that rule, not a knob.
 """
 
 from __future__ import annotations
@@ -157,6 +164,38 @@ class MomentumObserver:
         )
         Sn = (S[0] + inc[0] + dt * r[0], S[1] + inc[1] + dt * r[1], S[2] + inc[2] + dt * r[2])
         return MomentumState(Sn, r, bm), r
+
+
+class LeadState(NamedTuple):
+    S: mat3.Vec3  # p(0) + trapezoid integral of (τ_a + β + r)
+    r: mat3.Vec3
+    prev: mat3.Vec3  # τ_a + β + r of the previous sample (the trapezoid's left end)
+
+
+class MomentumLeadObserver(MomentumObserver):
+    """De Luca's observer, explicit in r, at K·dt = 1: no lag for smooth forces (module docstring)."""
+
+    name = "momentum_lead"
+
+    def __init__(self, dt: float, c_d: float) -> None:
+        super().__init__(1.0 / dt, c_d)
+        self.dt = float(dt)
+
+    def init(self, terms: JointTerms) -> LeadState:
+        b = self._beta(terms)
+        return LeadState(mat3.matvec(terms.M, terms.theta_dot), (0.0, 0.0, 0.0), b)
+
+    def step(self, state: LeadState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
+             ) -> tuple[LeadState, mat3.Vec3]:
+        # K·dt = 1 on the step's own interval (after a lost frame the interval is 2 dt)
+        K = 1.0 / dt
+        p = mat3.matvec(terms.M, terms.theta_dot)
+        b, r0, prev, S0 = self._beta(terms), state.r, state.prev, state.S
+        cur = (tau_a[0] + b[0] + r0[0], tau_a[1] + b[1] + r0[1], tau_a[2] + b[2] + r0[2])
+        S = (S0[0] + 0.5 * dt * (cur[0] + prev[0]), S0[1] + 0.5 * dt * (cur[1] + prev[1]),
+             S0[2] + 0.5 * dt * (cur[2] + prev[2]))
+        r = (K * (p[0] - S[0]), K * (p[1] - S[1]), K * (p[2] - S[2]))
+        return LeadState(S, r, cur), r
 
 
 def make_observer(kind: str, gain: float, c_d: float) -> Observer:

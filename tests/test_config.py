@@ -32,7 +32,8 @@ def test_example_config_parses_to_the_documented_values() -> None:
     assert (cfg.node_base, cfg.encoder_bits, cfg.firmware) == (0x100, 14, (0, 1, 0))
     assert (cfg.dt, cfg.stale_limit, cfg.frame_timeout) == (0.001, 0.010, 0.002)
     assert cfg.scene == {"type": "profile", "scenario": 3} and cfg.controlled
-    assert cfg.observer == "momentum" and cfg.gain() == paper_scenarios()[3].observer.momentum_gain
+    # with 14-bit encoders behind the Kalman filter the encoder rule, not the ideal-sensing 5000 1/s
+    assert cfg.observer == "momentum" and cfg.gain() == 200.0
     v = make_velocity(cfg)
     assert isinstance(v, KalmanVelocity) and v.bits == 14
     scene = make_scene(cfg)
@@ -53,8 +54,12 @@ def test_scenario_sets_gains_and_free_motion_profile_runs_without_controller() -
     assert not s1.controlled  # S1 has no desired force: like the offline runner, no controller
     obs = make_observer(s1, s1.params())
     assert isinstance(obs, NDO) and obs.gain == paper_scenarios()[1].observer.ndo_gain
+    # the paper-like NDO keeps its gain with encoders; the others follow the encoder rule: the 14-bit
+    # gain (docs/estimators.md), doubling every two bits
     best = parse_config({"observer": {"kind": "ndo_best"}})
-    assert best.gain() == paper_scenarios()[1].observer.ndo_best_gain
+    assert best.gain() == 0.02 and paper_scenarios()[1].observer.ndo_best_gain == 0.4
+    k16 = parse_config({"device": {"encoder_bits": 16}})
+    assert k16.gain() == 400.0 and parse_config({"device": {"encoder_bits": 12}}).gain() == 100.0
     assert parse_config({"observer": {"gain": 123.0}}).gain() == 123.0
     assert parse_config({"device": {"gravity": True}}).params().gravity == PAPER.gravity
 

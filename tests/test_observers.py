@@ -70,3 +70,55 @@ def test_gain_validation_and_names():
         MomentumObserver(-1.0, 0.01)
     with pytest.raises(ValueError, match="unknown observer"):
         make_observer("kalman?", 1.0, 0.01)
+
+
+def _terms(qd):
+    from estimator.dynamics import JointTerms
+
+    eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    z = (0.0, 0.0, 0.0)
+    return JointTerms(tuple(qd), eye, eye, eye, z, z, z)
+
+
+def test_the_lead_observer_follows_its_error_recurrence_a_half_sample_ahead():
+    """M = I, no model terms, c_d = 0: p = θ̇, and the observer's output must be the recurrence
+    r_k = u_k + ½ r_{k−1} − ½ r_{k−2} of the interval-averaged input u_k = (p_k − p_{k−1}) / dt,
+    computed here independently. Its DC gain is 1, and at low frequency it leads by half a sample:
+    for u a sampled sine, r_k ≈ u(t_k + dt/2)."""
+    from estimator.observers import MomentumLeadObserver
+
+    dt = 1e-3
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(400, 3))
+    p = np.vstack([np.zeros(3), np.cumsum(u * dt, axis=0)])  # p_0 = 0, p_k − p_{k−1} = dt u_k
+    obs = MomentumLeadObserver(dt, 0.0)
+    st = obs.init(_terms(p[0]))
+    want = np.zeros((len(u) + 2, 3))
+    for k in range(1, len(p)):
+        st, r = obs.step(st, _terms(p[k]), (0.0, 0.0, 0.0), dt)
+        want[k + 1] = u[k - 1] + 0.5 * want[k] - 0.5 * want[k - 1]
+        np.testing.assert_allclose(r, want[k + 1], atol=1e-9)
+    # a slow sine, averaged over each interval (centred half a sample early): no lag left
+    w = 2 * np.pi * 5.0
+    t = np.arange(1, 2001) * dt
+    u_avg = (np.cos(w * (t - dt)) - np.cos(w * t)) / (w * dt)  # exact interval mean of sin(w t)
+    p = np.concatenate([[0.0], np.cumsum(u_avg * dt)])
+    st = obs.init(_terms((p[0],) * 3))
+    out = []
+    for k in range(1, len(p)):
+        st, r = obs.step(st, _terms((p[k],) * 3), (0.0, 0.0, 0.0), dt)
+        out.append(r[0])
+    err_lead = np.abs(np.array(out[500:]) - np.sin(w * t[500:])).max()
+    err_lag = np.abs(u_avg[500:] - np.sin(w * t[500:])).max()  # the interval average itself
+    assert err_lead < 0.05 * err_lag
+
+
+def test_with_ideal_sensing_the_lead_reaches_s2_below_a_tenth_of_a_degree():
+    from estimator.metrics import table3
+    from estimator.scenario import paper_scenarios
+    from firmware_sim.offline import run_scenario
+
+    s2 = paper_scenarios()[2]
+    lead = table3(*(lambda r: (r.t, r.F_true, r.F_hat))(run_scenario(s2, "momentum_lead")))
+    implicit = table3(*(lambda r: (r.t, r.F_true, r.F_hat))(run_scenario(s2, "momentum")))
+    assert lead["mean_direction_error_deg"] <= 0.10 < implicit["mean_direction_error_deg"]

@@ -170,3 +170,8 @@ def test_bench_loop_takes_the_emulators_last_status_line():
            "done: t=   2.500 s  k=2500  late>0.1ms=7 late>0.5ms=2 max=1.2ms\n")
     assert emulator_lateness(out) == (7, 2, 1.2)  # the totals of the whole run
     assert emulator_lateness("no status line") is None
+
+
+def test_gains_refuses_a_bad_resolution(capsys):
+    assert main(["gains", "--bits", "14,99"]) == 2
+    assert "--bits" in capsys.readouterr().err
