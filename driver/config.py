@@ -290,6 +290,14 @@ def _scene(sec: dict) -> dict:
     return out
 
 
+def parse_scene(sec: dict) -> dict:
+    """A ``[scene]`` table (or an app's ``set_scene`` scene) checked and normalised; raises
+    :class:`ConfigError` naming the bad key (``scene.KEY``)."""
+    if not isinstance(sec, dict):
+        raise _fail("scene", "a table with a type", sec)
+    return _scene(sec)
+
+
 # ---------------------------------------------------------------------- parsing
 def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     """Validate a parsed TOML document; raises :class:`ConfigError` naming the first bad key."""

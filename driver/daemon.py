@@ -30,6 +30,16 @@ tuples are the remaining allocations.
 
 Status: one line every ``status_every`` s (from the writer thread, never the loop) and the full
 timing table at exit (:func:`driver.timing.format_table`).
+
+**Apps** (``mailbox=``, driver/app/): the app endpoint's thread publishes its whole control intent
+in a single-slot :class:`~driver.app.mailbox.Mailbox`; ``_update`` reads the slot once per cycle
+and never waits. An intent names the ControlStep to run (the app's force step, or a scene's) and,
+for ``set_force``, the desired force and its deadline: past it the loop renders zero desired force
+(flag FLAG_APP_STALE). Steps with the same estimator, velocity filter and brake map (every
+controlled step here) share the state's shape, so a switch between them keeps the state; a switch
+from free motion re-initialises it at that sample (FLAG_RESYNC). After each row, if the endpoint
+asked for it (``app_due_row``), ``app_notify`` wakes the endpoint, so its sends run in the
+cycle's slack.
 """
 
 from __future__ import annotations
@@ -41,17 +51,20 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Protocol
 
 import can
 import numpy as np
 
+from driver.app.mailbox import FORCE, SCENE, Intent, Mailbox
 from driver.bus import rt
 from driver.client import DeviceClient, NodeMissingError
 from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
 from driver.protocol import ENC_STATUS_GLITCH, ENC_STATUS_REBOOT, NodeIds
 from driver.telemetry import (
+    FLAG_APP_STALE,
     FLAG_BOOT,
     FLAG_ERROR,
     FLAG_GLITCH,
@@ -69,6 +82,7 @@ from estimator.params import HOME
 
 log = logging.getLogger("driver.daemon")
 _NAN3 = (float("nan"),) * 3
+_NEVER = 1 << 62  # [ns] / rows: a deadline that never comes
 
 
 class Mode(enum.StrEnum):
@@ -102,13 +116,20 @@ def build_step(cfg: DaemonConfig, velocity=None) -> ControlStep:
                     controlled=cfg.controlled, scene=make_scene(cfg))
 
 
+def same_state_shape(a: ControlStep, b: ControlStep) -> bool:
+    """Can ``b`` continue from ``a``'s state? Both controlled (the still-joint guard wraps the
+    observer only then) on the same estimator, velocity filter and kind of brake map."""
+    return (a.controller is not None and b.controller is not None and a.estimator is b.estimator
+            and a.velocity is b.velocity and type(a.brake_map) is type(b.brake_map))
+
+
 class Daemon:
     """The control loop on ``bus`` with ``config`` (a DaemonConfig, a parsed TOML dict or a path)."""
 
     def __init__(self, bus: can.BusABC, config: DaemonConfig | dict | str | os.PathLike, *,
                  velocity=None, telemetry: str | os.PathLike | None = None,
                  recorders: Iterable[Recorder] = (), status: Callable[[str], None] | None = _stdout,
-                 owns_bus: bool = False, warm_up: bool = True) -> None:
+                 owns_bus: bool = False, warm_up: bool = True, mailbox: Mailbox | None = None) -> None:
         if isinstance(config, DaemonConfig):
             cfg = config
         elif isinstance(config, dict):
@@ -121,6 +142,15 @@ class Daemon:
                                    firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt)
         self.client.spin = cfg.spin
         self.step = build_step(cfg, velocity)
+        self.config_step = self.step
+        #: the app endpoint's slot (None: no endpoint) and the step its set_force renders with
+        self.mailbox = mailbox
+        self.app_step = self.scene_step({"type": "none"}) if mailbox is not None else None
+        self.app_intent: Intent | None = None  # the intent the loop is acting on (None: the config's)
+        self.app_due_row = _NEVER  # the endpoint's next send is due at this row...
+        self.app_notify: Callable[[], None] | None = None  # ...and this wakes it (thread-safe)
+        self._app_force = None  # the desired force the app asks for (None: the step's scene decides)
+        self._app_deadline = _NEVER
         scn = cfg.scenario
         self.x_guess = scn.start if scn is not None else HOME
         self.timing = LoopTiming(cfg.dt, cfg.budget)
@@ -158,6 +188,19 @@ class Daemon:
         self.summary: dict = {}
         if warm_up:
             self.warm_up()
+            if self.app_step is not None and self.app_step.controller is not None \
+                    and self.config_step.controller is None:
+                self.warm_up(step=self.app_step)  # the controller's first calls, before any app
+
+    def scene_step(self, scene: dict) -> ControlStep:
+        """A controlled ControlStep on this daemon's estimator and velocity filter rendering
+        ``scene`` (the config's ``[scene]`` vocabulary, validated; ``none``: the desired force
+        passed to each step). Called by the app endpoint's thread, never the loop."""
+        params = self.cfg.params()
+        base = self.config_step
+        sc = replace(self.cfg, scene=scene)
+        return assemble(params, base.estimator, dt=self.cfg.dt, velocity=base.velocity, controlled=True,
+                        scene=make_scene(sc) if sc.controlled else None)
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -172,11 +215,11 @@ class Daemon:
         """The rows kept in memory (no telemetry path), one array per quantity."""
         return self.writer.arrays()
 
-    def warm_up(self, n: int = 200) -> None:
+    def warm_up(self, n: int = 200, step: ControlStep | None = None) -> None:
         """Run the ControlStep on a synthetic motion around the start pose (no bus, nothing sent),
         so first-call costs (numba dispatch, caches) are paid before the first real frame.
         The step is pure, so this leaves no trace."""
-        step, dt = self.step, self.cfg.dt
+        step, dt = step or self.step, self.cfg.dt
         x0 = self.x_guess
         th0 = step.kin.theta(*x0)
         state = step.initial_state(Measurement(0.0, th0), x0)
@@ -242,6 +285,8 @@ class Daemon:
         while not stop.is_set():
             if read():
                 c = self._write(*self._update())
+                if self._row >= self.app_due_row:  # after the timing: the endpoint runs in the slack
+                    self.app_notify()  # type: ignore[misc]
                 if n_cycles is not None and self.cycles >= n_cycles:
                     break
                 if c < budget_half:
@@ -271,17 +316,37 @@ class Daemon:
             self._resume(client.arrival_ns - self._last_fresh)
         meas = Measurement(client.k * self.cfg.dt, client.theta)
         delta = client.delta
+        mb = self.mailbox
+        if mb is not None and mb.slot is not self.app_intent:  # one read of the slot per cycle
+            self._take(mb.slot)  # type: ignore[arg-type]
+        fd = self._app_force
+        if fd is not None and client.arrival_ns > self._app_deadline:
+            fd = ZERO3  # the app went quiet: release the brakes rather than hold its last force
+            flags |= FLAG_APP_STALE
         try:
             if self._state is None or delta == 0:
                 self._state = self.step.initial_state(meas, self.x_guess)
                 flags |= FLAG_RESYNC
                 delta = 0
-            self._state, cmd, tel = self.step.step(self._state, meas)
+            self._state, cmd, tel = self.step.step(self._state, meas, fd)
         except Exception as err:
             self._step_failed(err)
             self._state, cmd, tel = None, None, None
             flags |= FLAG_ERROR
         return meas, cmd, tel, flags, delta
+
+    def _take(self, intent: Intent) -> None:
+        """Act on a new intent from the mailbox (its step, desired force and deadline)."""
+        self.app_intent = intent
+        step = intent.step
+        if step is not self.step:
+            if self._state is not None:
+                self.x_guess = self._state.x  # re-initialise (if needed) from where the handle is
+            if not same_state_shape(self.step, step):  # type: ignore[arg-type]
+                self._state = None
+            self.step = step  # type: ignore[assignment]
+        self._app_force = None if intent.kind == SCENE else intent.force
+        self._app_deadline = intent.stamp_ns + intent.stale_ns if intent.kind == FORCE else _NEVER
 
     def _write(self, meas: Measurement, cmd, tel, flags: int, delta: int) -> int:
         """Send the command, record the cycle's timing and its telemetry row; returns compute ns."""
@@ -294,12 +359,14 @@ class Daemon:
         counter = client.counter
         if tel is not None:
             th, qd, x, fh, fd, tau = tel.theta, tel.theta_dot, tel.x, tel.F_hat, tel.F_d, cmd.tau
+            fr = tel.F_disp
+            xd = self._state.xdot  # type: ignore[union-attr]
         else:
-            th, qd, x, fh, fd, tau = meas.theta, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3
+            th, qd, x, fh, fd, tau, fr, xd = meas.theta, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3, _NAN3
         self._row = self._write_row(
-            t=meas.t, k=client.k, counter=counter, flags=flags, theta=th, theta_dot=qd, x=x, F_hat=fh,
-            F_d=fd, tau_cmd=tau, current=cur, F_true=self._truth_row(counter), compute_us=c * 1e-3,
-            period_us=(arrival - self._prev_arrival) * 1e-3 if delta == 1 else np.nan)
+            t=meas.t, k=client.k, counter=counter, flags=flags, theta=th, theta_dot=qd, x=x, xdot=xd,
+            F_hat=fh, F_d=fd, tau_cmd=tau, F_rendered=fr, current=cur, F_true=self._truth_row(counter),
+            compute_us=c * 1e-3, period_us=(arrival - self._prev_arrival) * 1e-3 if delta == 1 else np.nan)
         self._prev_arrival = arrival
         self._row_counter = counter
         self._last_fresh = arrival

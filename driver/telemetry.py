@@ -30,13 +30,14 @@ import numpy as np
 #: (name, width) of each quantity in a row, in order
 FIELDS: tuple[tuple[str, int], ...] = (
     ("t", 1), ("k", 1), ("counter", 1), ("flags", 1),
-    ("theta", 3), ("theta_dot", 3), ("x", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
-    ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
+    ("theta", 3), ("theta_dot", 3), ("x", 3), ("xdot", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
+    ("F_rendered", 3), ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
 )
 #: ``flags`` column bits: the node was booting; the loop state was (re)initialised at this sample;
 #: the ControlStep failed at this sample (zero current was sent); the node flagged the reading as a
-#: glitch (the last good angles were used)
-FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH = 1, 2, 4, 8
+#: glitch (the last good angles were used); an app's set_force was older than its stale limit (zero
+#: desired force was rendered instead)
+FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH, FLAG_APP_STALE = 1, 2, 4, 8, 16
 FORMATS = (".npz", ".csv")
 
 
@@ -117,6 +118,19 @@ class TelemetryRing:
         else:
             rows = np.concatenate([self.buf[a:], self.buf[:b]])
         return rows, end, lost
+
+    def newest(self, n: int = 1) -> tuple[np.ndarray, int]:
+        """A copy of the ``n`` newest rows written (oldest first) and the newest row's number (-1:
+        none yet), for a reader in another thread (the app endpoint). The newest row may still be
+        patched by the loop (its TRUTH frame); each row is read whole, under the GIL, so never
+        half-written: ``write`` packs a row in one C call before it advances ``head``."""
+        h = self.head
+        n = min(n, h, self.capacity - 1)
+        if n <= 0:
+            return self.buf[:0].copy(), h - 1
+        a, b = (h - n) % self.capacity, h % self.capacity
+        rows = self.buf[a:b].copy() if a < b else np.concatenate([self.buf[a:], self.buf[:b]])
+        return rows, h - 1
 
 
 def row_writer(ring: TelemetryRing) -> Callable[..., int]:

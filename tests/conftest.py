@@ -1,5 +1,6 @@
 import itertools
 import os
+import socket
 
 import can
 import numpy as np
@@ -30,6 +31,13 @@ def bus_pair():
     yield dev, host
     dev.shutdown()
     host.shutdown()
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now (for an app endpoint)."""
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        return so.getsockname()[1]
 
 
 def random_reachable_poses(kin: Kinematics, n: int, seed: int = 0, margin: float = 0.1) -> np.ndarray:

@@ -13,6 +13,7 @@ import time
 import can
 import numpy as np
 import pytest
+from conftest import free_port
 
 from driver.bus import rt
 from driver.client import NodeMissingError
@@ -203,7 +204,7 @@ def test_cli_without_a_device_names_the_node_exits_1_and_logs_the_zero_commands(
     log = tmp_path / "bus.log"
     chan = f"cli-{next(_chan)}"
     rc = main(["daemon", "--interface", "virtual", "--channel", chan, "--config", str(cfg),
-               "--log-can", str(log)])
+               "--log-can", str(log), "--app-port", str(free_port())])  # the endpoint starts and stops too
     cap = capsys.readouterr()
     assert rc == 1
     assert "no heartbeat from the encoder node (CAN ID 0x108) within 0.2 s" in cap.err

@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import free_port
 
 from driver.bus.hub import Hub
 from driver.bus.transport import open_bus
@@ -55,7 +56,8 @@ def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) 
     emu = Emulator(dev_bus, 3, clock="realtime", truth_frames=True)
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "daemon", "--port", str(hub.port), "--config", str(cfg),
-         "--telemetry", str(tel), "--log-can", str(log), "--stats-json", str(stats)],
+         "--telemetry", str(tel), "--log-can", str(log), "--stats-json", str(stats),
+         "--app-port", str(free_port())],
         cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out = Lines(proc.stdout)
     out.start()

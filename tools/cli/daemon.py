@@ -7,7 +7,10 @@ Examples::
     haptics daemon --config driver/example_daemon.toml --telemetry run.npz --log-can run.blf
 
 One ControlStep per encoder frame; a status line every ``loop.status_every`` seconds and the full
-timing table at exit. ``--log-can`` records the bus with ``haptics log`` in a child process (in
+timing table at exit. Apps drive the device through the app endpoint (docs/app.md), on by default:
+``ws://127.0.0.1:29537/ws`` and the live dashboard at ``http://127.0.0.1:29537/`` (``--app-port 0``:
+off; ``--app-host`` other than a loopback address needs ``--app-token``).
+``--log-can`` records the bus with ``haptics log`` in a child process (in
 this process only for ``virtual``), so log writing never competes with the loop for the GIL.
 SIGINT/SIGTERM: brakes to zero, telemetry and CAN log flushed, exit 0.
 Exit 2 for a bad config (one line naming the key) or a bus that cannot be opened, 1 if the device
@@ -141,6 +144,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--status-every", type=float, metavar="S", help="seconds between status lines (0: none)")
     p.add_argument("--stats-json", metavar="PATH", help="write the exit statistics as JSON")
     p.add_argument("--quiet", action="store_true", help="no status lines (the exit table is still printed)")
+    p.add_argument("--app-port", type=int, default=29537, metavar="P",
+                   help="the app endpoint's port: WebSocket at /ws, dashboard at / (default 29537; 0: off)")
+    p.add_argument("--app-host", default="127.0.0.1", metavar="H",
+                   help="address the app endpoint listens on (default 127.0.0.1; another than a loopback "
+                        "address needs --app-token)")
+    p.add_argument("--app-token", metavar="T", help="every app connection must present T (?token=T or "
+                   "Authorization: Bearer T)")
     p.set_defaults(func=run)
 
 
@@ -161,6 +171,9 @@ def _config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from driver.app.http import is_loopback
+    from driver.app.mailbox import Mailbox
+    from driver.app.server import AppConfigError, AppServer
     from driver.bus.transport import BusOpenError, bus_config, open_bus
     from driver.client import FirmwareError, NodeMissingError
     from driver.config import ConfigError
@@ -174,6 +187,11 @@ def run(args: argparse.Namespace) -> int:
         if args.telemetry and Path(args.telemetry).suffix.lower() not in (".npz", ".csv"):
             raise ConfigError("--telemetry: expected a file name ending in .npz or .csv, "
                               f"got {args.telemetry!r}")
+        if not 0 <= args.app_port <= 65535:
+            raise ConfigError(f"--app-port: expected 1..65535 (0: off), got {args.app_port}")
+        if args.app_port and not is_loopback(args.app_host) and not args.app_token:
+            raise ConfigError(f"--app-host {args.app_host}: not a loopback address; anyone who can reach it "
+                              "could drive the device: give --app-token T as well")
     except ConfigError as e:
         print(f"haptics daemon: {e}", file=err)
         return 2
@@ -197,8 +215,13 @@ def run(args: argparse.Namespace) -> int:
             else:
                 recorders.append(LogProcess(_bus_argv(args), args.log_can))
         status = None if args.quiet else (lambda line: print(line, flush=True))
-        daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True)
-    except (BusOpenError, ConfigError, ValueError, OSError) as e:
+        daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True,
+                        mailbox=Mailbox() if args.app_port else None)
+        app = (AppServer(daemon, args.app_host, args.app_port, args.app_token).start()
+               if args.app_port else None)
+    except (BusOpenError, ConfigError, ValueError, OSError) as e:  # AppConfigError is a ValueError
+        if isinstance(e, AppConfigError):
+            e = AppConfigError(f"{e} (--app-port 0 turns the endpoint off)")
         for r in recorders:
             if isinstance(r, CanRecorder):
                 r.stop()
@@ -216,6 +239,8 @@ def run(args: argparse.Namespace) -> int:
         scene += f" (scenario {cfg.scene['scenario']})"
     print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}, observer {cfg.observer} "
           f"(gain {cfg.gain():g}), velocity {cfg.velocity_filter}, scene {scene}", flush=True)
+    if app is not None:
+        print(f"haptics daemon: apps at {app.url}, dashboard at http://{app.host}:{app.port}/", flush=True)
     code = 0
     try:
         daemon.run(n_cycles=args.cycles, duration=args.duration)
@@ -228,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if app is not None:
+            app.stop()
     print("haptics daemon: stopped; brakes at zero current", flush=True)
     print(daemon.table(), flush=True)
     if args.telemetry:

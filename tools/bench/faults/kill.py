@@ -32,7 +32,7 @@ def _wait_line(proc: subprocess.Popen, lines: list[str], text: str, count: int, 
 
 def _kill_once(port: int, dev: Device, cfg: Path, settle: float, min_current: float) -> dict:
     """Start ``haptics daemon``, let it brake, SIGKILL it while the coils are driven; times (ns)."""
-    daemon = _spawn("daemon", "--port", str(port), "--config", str(cfg))
+    daemon = _spawn("daemon", "--port", str(port), "--config", str(cfg), "--app-port", "0")
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(x.rstrip("\n") for x in daemon.stdout), daemon=True)
     reader.start()
