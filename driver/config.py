@@ -233,6 +233,8 @@ def _section(doc: dict, name: str) -> dict:
 
 def _scenario(scene: dict) -> Scenario:
     sid = scene.get("scenario")
+    if isinstance(sid, bool) or not isinstance(sid, int | str):  # a list or table is no id (nor hashable)
+        raise _fail("scene.scenario", "a scenario id (an integer or a string)", sid)
     try:
         if "scenario_file" in scene:
             table = {str(s.id): s for s in load_scenario_file(scene["scenario_file"])}

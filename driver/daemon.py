@@ -38,7 +38,7 @@ for ``set_force``, the desired force and its deadline: past it the loop renders 
 (flag FLAG_APP_STALE). Steps with the same estimator, velocity filter and brake map (every
 controlled step here) share the state's shape, so a switch between them keeps the state; a switch
 from free motion re-initialises it at that sample (FLAG_RESYNC). After each row, if the endpoint
-asked for it (``app_due_row``), ``app_notify`` wakes the endpoint, so its sends run in the
+asked for it (``app_due_k``: a device sample number), ``app_notify`` wakes the endpoint, so its sends run in the
 cycle's slack.
 """
 
@@ -147,7 +147,7 @@ class Daemon:
         self.mailbox = mailbox
         self.app_step = self.scene_step({"type": "none"}) if mailbox is not None else None
         self.app_intent: Intent | None = None  # the intent the loop is acting on (None: the config's)
-        self.app_due_row = _NEVER  # the endpoint's next send is due at this row...
+        self.app_due_k = _NEVER  # the endpoint's next send is due at this device sample...
         self.app_notify: Callable[[], None] | None = None  # ...and this wakes it (thread-safe)
         self._app_force = None  # the desired force the app asks for (None: the step's scene decides)
         self._app_deadline = _NEVER
@@ -285,7 +285,7 @@ class Daemon:
         while not stop.is_set():
             if read():
                 c = self._write(*self._update())
-                if self._row >= self.app_due_row:  # after the timing: the endpoint runs in the slack
+                if client.k >= self.app_due_k:  # after the timing: the endpoint runs in the slack
                     self.app_notify()  # type: ignore[misc]
                 if n_cycles is not None and self.cycles >= n_cycles:
                     break

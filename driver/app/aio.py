@@ -72,7 +72,7 @@ class AsyncDevice:
                 self._changed.notify_all()
 
     async def send(self, msg: dict) -> None:
-        await self.ws.send(json.dumps(msg))
+        await self.ws.send(json.dumps(msg, allow_nan=False))  # NaN/inf: ValueError, not JSON
 
     async def _call(self, msg: dict) -> dict:
         mid = f"aio{next(self._ids)}"

@@ -130,8 +130,8 @@ class Device:
 
     # ------------------------------------------------------------------ commands
     def send(self, msg: dict) -> None:
-        """Send any message of the contract as it is."""
-        self.ws.send(json.dumps(msg))
+        """Send any message of the contract as it is (NaN/inf raise ValueError here: not JSON)."""
+        self.ws.send(json.dumps(msg, allow_nan=False))
 
     def _call(self, msg: dict, timeout: float | None = None) -> dict:
         mid = f"py{next(self._ids)}"
@@ -197,8 +197,10 @@ def connect(host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None
             timeout: float = 5.0) -> Device:
     """Connect to a daemon's app endpoint; the device object has the hello in ``.hello``.
     No proxy is ever used (the endpoint is local)."""
+    # entering the connector yields the connection in every websockets ≥ 14 (17 deprecates using
+    # connect()'s return value directly); Device.close() closes it
     ws = ws_connect(ws_url(host, port, token), open_timeout=timeout, proxy=None, compression=None,
-                    max_size=1 << 20)
+                    max_size=1 << 20).__enter__()
     return Device(ws, timeout)
 
 

@@ -4,7 +4,7 @@ served by the daemon's process, in ITS OWN thread running an asyncio loop (``web
 The 1 kHz loop never waits for it: commands reach the loop through the single-slot mailbox
 (driver/app/mailbox.py), read once per cycle; state leaves through the telemetry ring the loop
 writes anyway (driver/app/state.py). After a row the loop wakes this thread only when a
-subscriber's next state is due (``Daemon.app_due_row``), so the sends run in the cycle's slack,
+subscriber's next state is due (``Daemon.app_due_k``, in device samples), so the sends run in the cycle's slack,
 right after the command went out, not across the next frame's arrival. Each subscriber has at
 most one state message in flight: one that cannot keep up gets the newest state when it can take
 one, never a queue (memory stays bounded whatever a client does).
@@ -56,8 +56,8 @@ class _Client:
     ws: ServerConnection
     n: int
     stale_limit: float = DEFAULT_STALE_LIMIT
-    every: float | None = None  # rows between state messages (None: not subscribed)
-    next_row: float = 0.0
+    every: float | None = None  # device samples between state messages (None: not subscribed)
+    next_k: float = 0.0  # the sample number at which the next state is due
     pending: bool = False  # woken for a state, not sent yet
     force_send: bool = False  # send the newest state even if no new row (the device is silent)
     stats: str | None = None
@@ -136,7 +136,7 @@ class AppServer:
 
     def stop(self) -> None:
         """Close every connection and end the thread (idempotent)."""
-        self.daemon.app_due_row = _NEVER
+        self.daemon.app_due_k = _NEVER
         if self._aloop is not None and self._stop is not None and self._thread is not None:
             try:
                 self._aloop.call_soon_threadsafe(self._stop.set)
@@ -182,17 +182,17 @@ class AppServer:
                 self._release()
 
     def _tick(self) -> None:
-        newest = self.view.newest_row()
-        self.daemon.app_due_row = _NEVER
+        newest = self.view.newest_k()
+        self.daemon.app_due_k = _NEVER
         for c in self.clients:
-            if c.every is not None and not c.pending and newest >= c.next_row:
+            if c.every is not None and not c.pending and newest >= c.next_k:
                 c.pending = True
                 c.wake.set()
         self._update_due()
 
     def _update_due(self) -> None:
-        due = [c.next_row for c in self.clients if c.every is not None and not c.pending]
-        self.daemon.app_due_row = math.ceil(min(due)) if due else _NEVER
+        due = [c.next_k for c in self.clients if c.every is not None and not c.pending]
+        self.daemon.app_due_k = math.ceil(min(due)) if due else _NEVER
 
     async def _watch(self) -> None:
         """Stats every ``stats_every`` s; a state every 0.1 s while no new row comes (device silent)."""
@@ -239,12 +239,12 @@ class AppServer:
                 continue
             got = self.view.numbers()
             forced, c.force_send = c.force_send, False
-            if got is None or (got[1] < c.next_row and not forced):
+            if got is None or (got[1] < c.next_k and not forced):
                 c.pending = False
                 self._update_due()
                 continue
             nums, newest, flags = got
-            c.next_row = c.next_row + c.every if c.next_row + c.every > newest else newest + c.every
+            c.next_k = c.next_k + c.every if c.next_k + c.every > newest else newest + c.every
             c.pending = False
             self._update_due()
             await c.ws.send(state_message(nums, self._status(c, flags)))
@@ -315,7 +315,7 @@ class AppServer:
         note = None
         if kind == "subscribe":
             c.every = 1.0 / (cmd.value * self.daemon.cfg.dt)
-            c.next_row = self.view.newest_row() + 1.0
+            c.next_k = self.view.newest_k() + 1.0
             self._update_due()
         elif kind == "unsubscribe":
             c.every = None

@@ -37,13 +37,20 @@ class StateView:
                         if name not in INTERNAL and name not in CONTRACT.values()]
         self.keys = [k for k, _, _ in self.layout]
         self._flags = offs["flags"][0]
+        self._k = offs["k"][0]
         self._truth = offs["F_true"] if "F_true" in offs else None
 
     def newest_row(self) -> int:
         return self.ring.head - 1
 
+    def newest_k(self) -> int:
+        """The device sample number of the newest row (-1: none yet)."""
+        h = self.ring.head
+        return int(self.ring.buf[(h - 1) % self.ring.capacity, self._k]) if h > 0 else -1
+
     def numbers(self) -> tuple[str, int, int] | None:
-        """(the newest row's numbers as a JSON object's inner text, its row number, its flags), or
+        """(the newest row's numbers as a JSON object's inner text, its device sample number k, its
+        flags), or
         None before the first row. ``F_true`` comes from the row before when the newest one's TRUTH
         frame has not arrived yet (it follows the command; at most one sample older)."""
         rows, newest = self.ring.newest(2)
@@ -55,7 +62,7 @@ class StateView:
             if math.isnan(vals[o]):
                 vals[o:o + w] = rows[0, o:o + w].tolist()
         d = {key: vals[o] if w == 1 else vals[o:o + w] for key, o, w in self.layout}
-        return numbers_json(d)[1:-1], newest, int(vals[self._flags])
+        return numbers_json(d)[1:-1], int(vals[self._k]), int(vals[self._flags])
 
 
 def state_message(numbers: str, status: dict) -> str:

@@ -32,6 +32,13 @@ node_base=0x100, client=True, watchdog=0.005, faults=None)``
 lockstep=True, scenario_file=None, node_base=0x100, config=None)``
     factory: runs the control daemon against a fresh device, returns a
     :class:`~tools.hil.daemon_run.DaemonRun` (telemetry, truth, summary, ``.table3()``).
+``hil_app``
+    a connected app client (``driver.app.Device``: ``state()``, ``states(rate)``, ``set_force``,
+    ``set_scene``, ``release``) of a daemon with its app endpoint on a free loopback port, against
+    a lockstep emulator of the ``hil_scenario`` marker's scenario (marker keywords: HilDevice's, and
+    ``observer``, ``config``, ``token``). ``hil_app.hil`` is the :class:`~tools.hil.app_run.AppRun`
+    (``.daemon``, ``.device``, ``.connect()`` for a second client). At teardown the loop stops
+    (brakes zero), then the endpoint and the device.
 ``hil_options``
     the session's :class:`~tools.hil.device.HilOptions`.
 
@@ -48,6 +55,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 if TYPE_CHECKING:
+    from driver.app import Device
     from driver.client import DeviceClient
     from firmware_sim.emulator import Emulator
 
@@ -152,3 +160,22 @@ def hil_daemon(hil_options: HilOptions) -> Callable[..., DaemonRun]:
             pytest.skip(str(err))
 
     return run
+
+
+@pytest.fixture
+def hil_app(hil_options: HilOptions, request: pytest.FixtureRequest) -> Iterator[Device]:
+    from .app_run import AppRun
+    from .device import HilUnavailable
+
+    scenario, kw = _marker_args(request)
+    run = AppRun(hil_options, scenario, **kw)
+    try:
+        run.start()
+    except HilUnavailable as err:
+        pytest.skip(str(err))
+    assert run.client is not None
+    run.client.hil = run  # type: ignore[attr-defined]
+    try:
+        yield run.client
+    finally:
+        run.close()

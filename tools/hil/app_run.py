@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 from driver.app import Device, connect
 from driver.app.mailbox import Mailbox
@@ -31,7 +32,7 @@ class AppRun:
     def __init__(self, options: HilOptions | None = None, scenario: int | str | Scenario = 1, *,
                  observer: str = "momentum", sensing: Sensing | None = None, lockstep: bool = True,
                  scenario_file: str | os.PathLike | None = None, config: dict | None = None,
-                 token: str | None = None, **device_kw) -> None:
+                 token: str | None = None, server_kw: dict | None = None, **device_kw) -> None:
         self.options = options or HilOptions()
         self.device = HilDevice(self.options, scenario, scenario_file=scenario_file, lockstep=lockstep,
                                 sensing=sensing, truth_frames=True, client=False, **device_kw)
@@ -40,6 +41,7 @@ class AppRun:
                                     node_base=self.device.ids.base, lockstep=lockstep,
                                     timeout=self.options.timeout, scenario_file=scenario_file, config=config)
         self.token = token
+        self.server_kw = dict(server_kw or {})  # AppServer keywords (message_rate, max_clients, ...)
         self.daemon: Daemon | None = None
         self.server: AppServer | None = None
         self.client: Device | None = None
@@ -53,15 +55,26 @@ class AppRun:
             dev.open()
             self.daemon = Daemon(dev.host_bus, self.config, velocity=dev.sensing.velocity_filter(dev.dt),
                                  status=None, mailbox=Mailbox())
-            self.server = AppServer(self.daemon, "127.0.0.1", 0, self.token).start()
+            self.server = AppServer(self.daemon, "127.0.0.1", 0, self.token, **self.server_kw).start()
             dev.start()
             self._thread = threading.Thread(target=self._run, name="hil-daemon", daemon=True)
             self._thread.start()
+            self._wait_running()
             self.client = connect("127.0.0.1", self.server.port, self.token, timeout=self.options.timeout)
         except BaseException:
             self.close()
             raise
         return self
+
+    def _wait_running(self) -> None:
+        """Until the loop has run a cycle (the nodes' heartbeats heard: the hello names them)."""
+        end = time.monotonic() + self.options.timeout
+        while self.daemon.cycles == 0:  # type: ignore[union-attr]
+            if self.error is not None or not self._thread.is_alive():  # type: ignore[union-attr]
+                raise RuntimeError(f"the daemon's loop did not start: {self.error!r}")
+            if time.monotonic() > end:
+                raise TimeoutError(f"the daemon ran no cycle within {self.options.timeout:g} s")
+            time.sleep(0.005)
 
     def _run(self) -> None:
         try:
