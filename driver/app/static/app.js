@@ -5,7 +5,7 @@
 const RATE = 30;                 // Hz of state messages: enough for the eye
 const TRAIL = 150;               // positions kept for the trail
 const CHART_S = 5.0;             // s of force history
-const MM_PER_N = 10;             // arrow scale
+const MM_PER_N = 40;             // arrow scale: 0.4 N is 16 mm, visible in a 120 mm view
 const $ = (id) => document.getElementById(id);
 
 let ws = null, device = null, last = null, stateCount = 0, dirty = false;
