@@ -38,8 +38,8 @@ for ``set_force``, the desired force and its deadline: past it the loop renders 
 (flag FLAG_APP_STALE). Steps with the same estimator, velocity filter and brake map (every
 controlled step here) share the state's shape, so a switch between them keeps the state; a switch
 from free motion re-initialises it at that sample (FLAG_RESYNC). After each row, if the endpoint
-asked for it (``app_due_k``: a device sample number), ``app_notify`` wakes the endpoint, so its sends run in the
-cycle's slack.
+asked for it (``app_due_k``: a device sample number), ``app_notify`` wakes the endpoint, so its
+sends run in the cycle's slack.
 """
 
 from __future__ import annotations

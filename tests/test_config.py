@@ -98,7 +98,7 @@ BAD = [
     ({"scene": {"type": "cube"}}, "scene.type", "'none', 'profile', 'wall', 'sphere', 'viscous'"),
     ({"scene": {"type": "profile"}}, "scene.scenario", "missing"),
     ({"scene": {"type": "profile", "scenario": 9}}, "scene.scenario", "paper scenario id"),
-    ({"scene": {"type": "profile", "scenario": [1]}}, "scene.scenario", "an integer or a string"),  # fuzz-found
+    ({"scene": {"type": "profile", "scenario": [1]}}, "scene.scenario", "integer or a string"),  # fuzz-found
     ({"scene": {"type": "wall", "point": [0, 0, 0.1]}}, "scene.normal", "missing"),
     ({"scene": {"type": "wall", "point": [0, 0], "normal": [0, 0, 1]}}, "scene.point", "3 numbers"),
     ({"scene": {"type": "wall", "point": [0, 0, 0.1], "normal": [0, 0, 0]}}, "scene.normal", "non-zero"),

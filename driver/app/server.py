@@ -4,8 +4,8 @@ served by the daemon's process, in ITS OWN thread running an asyncio loop (``web
 The 1 kHz loop never waits for it: commands reach the loop through the single-slot mailbox
 (driver/app/mailbox.py), read once per cycle; state leaves through the telemetry ring the loop
 writes anyway (driver/app/state.py). After a row the loop wakes this thread only when a
-subscriber's next state is due (``Daemon.app_due_k``, in device samples), so the sends run in the cycle's slack,
-right after the command went out, not across the next frame's arrival. Each subscriber has at
+subscriber's next state is due (``Daemon.app_due_k``, in device samples), so the sends run in the
+cycle's slack, right after the command went out, not across the next frame's arrival. Each subscriber has at
 most one state message in flight: one that cannot keep up gets the newest state when it can take
 one, never a queue (memory stays bounded whatever a client does).
 
@@ -86,7 +86,7 @@ class AppServer:
 
     def __init__(self, daemon: Daemon, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  token: str | None = None, *, max_clients: int = 16, message_rate: float = 2000.0,
-                 stats_every: float = 1.0) -> None:
+                 stats_every: float = 1.0, rt_priority: int = 0, cpus: set[int] | None = None) -> None:
         if daemon.mailbox is None or daemon.app_step is None:
             raise AppConfigError("the daemon was made without a mailbox: Daemon(..., mailbox=Mailbox())")
         if token is not None and not token:
@@ -99,6 +99,10 @@ class AppServer:
         self.daemon, self.host, self.token = daemon, host, token
         self.port = port
         self.max_clients, self.message_rate, self.stats_every = max_clients, message_rate, stats_every
+        #: the endpoint thread's own SCHED_FIFO priority (0: normal) and CPUs (None: any): a thread that
+        #: holds the GIL and is preempted by another process makes the loop wait for the GIL
+        self.rt_priority, self.cpus = rt_priority, cpus
+        self.rt_warnings: list[str] = []
         self.gate = Gate(host, token)
         self.view = StateView(daemon.ring)
         self.limit = force_limit(daemon)
@@ -110,6 +114,7 @@ class AppServer:
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
+        self.thread_id: int | None = None  # the endpoint thread's native id (benches read its CPU time)
         cfg = daemon.cfg
         self._device = {"node_base": cfg.node_base, "encoder_bits": cfg.encoder_bits, "dt": cfg.dt,
                         "estimator": {"kind": cfg.observer, "gain": cfg.gain()},
@@ -160,12 +165,28 @@ class AppServer:
 
     # ------------------------------------------------------------------ the endpoint's thread
     def _run(self) -> None:
+        self.thread_id = threading.get_native_id()
+        self._place()
         try:
             asyncio.run(self._main())
         except BaseException as err:  # reported by start(), or logged if it fails later
             self._error = err
             self._ready.set()
             log.error("app endpoint failed: %r", err)
+
+    def _place(self) -> None:
+        """This thread's CPUs and priority, as asked (a refusal is a warning, never fatal)."""
+        import os
+
+        from driver.bus.rt import set_fifo
+
+        try:
+            if self.cpus:
+                os.sched_setaffinity(0, self.cpus)
+            if self.rt_priority:
+                set_fifo(self.rt_priority)
+        except (OSError, ValueError, AttributeError) as err:
+            self.rt_warnings.append(f"app endpoint thread: placement refused ({err})")
 
     async def _main(self) -> None:
         self._aloop = asyncio.get_running_loop()

@@ -24,6 +24,7 @@ BENCHES = {
     "estimator": ("tools.bench.estimator_cycle:run", "jkf, jkf_rate estimators per cycle (≤ 100 µs p99)"),
     "loop": ("tools.bench.loop:run", "control daemon in real time vs the emulator in another process"),
     "faults": ("tools.bench.faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
+    "app": ("tools.bench.app:run", "the loop with and without an app at 1000 Hz (paired), app round trip"),
 }
 
 
