@@ -31,15 +31,16 @@ tuples are the remaining allocations.
 Status: one line every ``status_every`` s (from the writer thread, never the loop) and the full
 timing table at exit (:func:`driver.timing.format_table`).
 
-**Apps** (``mailbox=``, driver/app/): the app endpoint's thread publishes its whole control intent
-in a single-slot :class:`~driver.app.mailbox.Mailbox`; ``_update`` reads the slot once per cycle
-and never waits. An intent names the ControlStep to run (the app's force step, or a scene's) and,
-for ``set_force``, the desired force and its deadline: past it the loop renders zero desired force
-(flag FLAG_APP_STALE). Steps with the same estimator, velocity filter and brake map (every
-controlled step here) share the state's shape, so a switch between them keeps the state; a switch
-from free motion re-initialises it at that sample (FLAG_RESYNC). After each row, if the endpoint
-asked for it (``app_due_k``: a device sample number), ``app_notify`` wakes the endpoint, so its
-sends run in the cycle's slack.
+**Apps** (``app=``, driver/app/): the app endpoint runs in its own process and publishes its whole
+control intent in a single-slot mailbox in shared memory (:class:`~driver.app.shared.AppPort`);
+``_update`` reads the slot once per cycle and never waits. An intent names the ControlStep to run
+(the app's force step, or a scene's) and, for ``set_force``, the desired force and its deadline:
+past it the loop renders zero desired force (flag FLAG_APP_STALE). Steps with the same estimator,
+velocity filter and brake map (every controlled step here) share the state's shape, so a switch
+between them keeps the state; a switch from free motion re-initialises it at that sample
+(FLAG_RESYNC). The telemetry ring lives in the same shared memory, so state leaves by it; after
+each row the loop publishes the row count and, when the endpoint asked for it (a due device
+sample), wakes it, so its sends run in the cycle's slack.
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ from typing import Protocol
 import can
 import numpy as np
 
-from driver.app.mailbox import FORCE, SCENE, Intent, Mailbox
+from driver.app.mailbox import FORCE, SCENE, Intent
+from driver.app.shared import APPLIED, DUE, HEAD, AppPort
 from driver.bus import rt
 from driver.client import DeviceClient, NodeMissingError
 from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
@@ -129,7 +131,7 @@ class Daemon:
     def __init__(self, bus: can.BusABC, config: DaemonConfig | dict | str | os.PathLike, *,
                  velocity=None, telemetry: str | os.PathLike | None = None,
                  recorders: Iterable[Recorder] = (), status: Callable[[str], None] | None = _stdout,
-                 owns_bus: bool = False, warm_up: bool = True, mailbox: Mailbox | None = None) -> None:
+                 owns_bus: bool = False, warm_up: bool = True, app: AppPort | None = None) -> None:
         if isinstance(config, DaemonConfig):
             cfg = config
         elif isinstance(config, dict):
@@ -143,18 +145,18 @@ class Daemon:
         self.client.spin = cfg.spin
         self.step = build_step(cfg, velocity)
         self.config_step = self.step
-        #: the app endpoint's slot (None: no endpoint) and the step its set_force renders with
-        self.mailbox = mailbox
-        self.app_step = self.scene_step({"type": "none"}) if mailbox is not None else None
+        #: the app endpoint's shared memory (None: no endpoint) and the step set_force renders with
+        self.app = app
+        self.app_step = self.scene_step({"type": "none"}) if app is not None else None
+        if app is not None:
+            app.app_step = self.app_step
         self.app_intent: Intent | None = None  # the intent the loop is acting on (None: the config's)
-        self.app_due_k = _NEVER  # the endpoint's next send is due at this device sample...
-        self.app_notify: Callable[[], None] | None = None  # ...and this wakes it (thread-safe)
         self._app_force = None  # the desired force the app asks for (None: the step's scene decides)
         self._app_deadline = _NEVER
         scn = cfg.scenario
         self.x_guess = scn.start if scn is not None else HOME
         self.timing = LoopTiming(cfg.dt, cfg.budget)
-        self.ring = TelemetryRing(cfg.telemetry_capacity)
+        self.ring = app.ring if app is not None else TelemetryRing(cfg.telemetry_capacity)
         path = telemetry if telemetry is not None else cfg.telemetry_path
         self.telemetry_path = None if path is None else Path(path)
         self.writer = TelemetryWriter(self.ring, self.telemetry_path, every=cfg.telemetry_every,
@@ -281,12 +283,16 @@ class Daemon:
         brake_seen = client.nodes["brake"]
         budget_half = timing.budget_ns // 2
         stop, idle, read = self._stop, rt.idle_collect, self._read
+        app = self.app
+        shared = app.ints if app is not None else None
         self.mode = Mode.RUNNING
         while not stop.is_set():
             if read():
                 c = self._write(*self._update())
-                if client.k >= self.app_due_k:  # after the timing: the endpoint runs in the slack
-                    self.app_notify()  # type: ignore[misc]
+                if shared is not None:  # after the timing: the endpoint runs in the slack
+                    shared[HEAD] = self._row + 1
+                    if client.k >= shared[DUE]:
+                        app.notify()  # type: ignore[union-attr]
                 if n_cycles is not None and self.cycles >= n_cycles:
                     break
                 if c < budget_half:
@@ -316,9 +322,8 @@ class Daemon:
             self._resume(client.arrival_ns - self._last_fresh)
         meas = Measurement(client.k * self.cfg.dt, client.theta)
         delta = client.delta
-        mb = self.mailbox
-        if mb is not None and mb.slot is not self.app_intent:  # one read of the slot per cycle
-            self._take(mb.slot)  # type: ignore[arg-type]
+        if self.app is not None and (intent := self.app.poll()) is not None:  # the slot, once a cycle
+            self._take(intent)
         fd = self._app_force
         if fd is not None and client.arrival_ns > self._app_deadline:
             fd = ZERO3  # the app went quiet: release the brakes rather than hold its last force
@@ -338,6 +343,7 @@ class Daemon:
     def _take(self, intent: Intent) -> None:
         """Act on a new intent from the mailbox (its step, desired force and deadline)."""
         self.app_intent = intent
+        self.app.ints[APPLIED] = intent.seq  # type: ignore[union-attr]
         step = intent.step
         if step is not self.step:
             if self._state is not None:

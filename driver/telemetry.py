@@ -70,13 +70,18 @@ def split(rows: np.ndarray, fields: Sequence[tuple[str, int]] = FIELDS) -> dict[
 class TelemetryRing:
     """Fixed-capacity ring of float64 rows; one writer (the loop), one reader (the writer thread)."""
 
-    def __init__(self, capacity: int = 16384, fields: Sequence[tuple[str, int]] = FIELDS) -> None:
+    def __init__(self, capacity: int = 16384, fields: Sequence[tuple[str, int]] = FIELDS,
+                 buffer=None) -> None:
         if capacity < 2:
             raise ValueError(f"telemetry capacity must be ≥ 2 rows, got {capacity!r}")
         self.fields = tuple(fields)
         self.width = sum(w for _, w in self.fields)
         self.capacity = int(capacity)
-        self.buf = np.full((self.capacity, self.width), np.nan)
+        if buffer is None:
+            self.buf = np.full((self.capacity, self.width), np.nan)
+        else:  # e.g. shared memory another process reads (driver/app/shared.py)
+            self.buf = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=buffer)
+            self.buf[:] = np.nan
         self._mem = memoryview(self.buf).cast("B")
         self._row = struct.Struct(f"<{self.width}d")
         self._stride = 8 * self.width
@@ -124,13 +129,19 @@ class TelemetryRing:
         none yet), for a reader in another thread (the app endpoint). The newest row may still be
         patched by the loop (its TRUTH frame); each row is read whole, under the GIL, so never
         half-written: ``write`` packs a row in one C call before it advances ``head``."""
-        h = self.head
-        n = min(n, h, self.capacity - 1)
-        if n <= 0:
-            return self.buf[:0].copy(), h - 1
-        a, b = (h - n) % self.capacity, h % self.capacity
-        rows = self.buf[a:b].copy() if a < b else np.concatenate([self.buf[a:], self.buf[:b]])
-        return rows, h - 1
+        return newest_rows(self.buf, self.head, n)
+
+
+def newest_rows(buf: np.ndarray, head: int, n: int = 1) -> tuple[np.ndarray, int]:
+    """The ``n`` newest of ``head`` rows written into the ring buffer ``buf`` (a copy, oldest first)
+    and the newest row's number; see :meth:`TelemetryRing.newest`."""
+    cap = len(buf)
+    n = min(n, head, cap - 1)
+    if n <= 0:
+        return buf[:0].copy(), head - 1
+    a, b = (head - n) % cap, head % cap
+    rows = buf[a:b].copy() if a < b else np.concatenate([buf[a:], buf[:b]])
+    return rows, head - 1
 
 
 def row_writer(ring: TelemetryRing) -> Callable[..., int]:

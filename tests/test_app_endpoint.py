@@ -219,10 +219,11 @@ def test_other_origins_and_wrong_tokens_are_refused(hil_options) -> None:
 
 
 def test_a_non_loopback_host_needs_a_token() -> None:
-    from driver.app.server import AppConfigError, AppServer
+    from driver.app.bridge import AppBridge, AppConfigError
 
     class FakeDaemon:
-        mailbox = app_step = object()
+        app = object()
 
     with pytest.raises(AppConfigError, match="not a loopback address.*--app-token"):
-        AppServer(FakeDaemon(), "0.0.0.0", 0)  # type: ignore[arg-type]
+        AppBridge(FakeDaemon(), "0.0.0.0", 0)  # type: ignore[arg-type]
+    AppBridge(FakeDaemon(), "0.0.0.0", 0, token="t")  # type: ignore[arg-type]  # with a token: fine

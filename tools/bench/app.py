@@ -1,7 +1,8 @@
 """``haptics bench app``: the control loop with and without an app, paired, in one call.
 
-The daemon runs in this process with its app endpoint, against ``haptics sim --start-hub`` in
-real time in another process, placed as ``haptics bench loop`` places them (default ``shared``).
+The daemon runs in this process and its app endpoint in its own (as under ``haptics daemon``),
+against ``haptics sim --start-hub`` in real time in another process, placed as ``haptics bench
+loop`` places them (default ``shared``; the endpoint off the loop's CPU).
 One run of the loop is cut into ``--pairs`` pairs of segments of ``--segment`` seconds each,
 alternating: no client, then a client (``tools/bench/app_client.py``, a third process on the
 other CPUs) subscribed at 1000 Hz and answering every state with a set_force (1000 Hz of
@@ -49,9 +50,6 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu", type=int, default=_default_cpu(), metavar="N", help="the loop's CPU (-1: none)")
     p.add_argument("--spin", type=float, default=None, metavar="S", help="the daemon's loop.spin")
     p.add_argument("--sim-spin", type=float, default=None, metavar="S", help="the emulator's --spin")
-    p.add_argument("--endpoint-priority", type=int, default=None, metavar="P",
-                   help="SCHED_FIFO priority of the endpoint's thread, on the CPUs the loop does not use "
-                        "(default: one below the loop's; 0: normal scheduling, any CPU)")
 
 
 def _say(line: str) -> None:
@@ -72,17 +70,21 @@ def _merge(windows: list) -> dict:
             "overrun_pct": s["overrun_pct"], "missed_frames": s["missed_frames"], "cycles": s["cycles"]}
 
 
-def _thread_cpu_ns(tid: int | None) -> int:
+def _process_cpu_ns(pid: int | None) -> int:
+    """CPU time of all threads of a process so far (schedstat), 0 where unknown."""
+    total = 0
     try:
-        with open(f"/proc/self/task/{tid}/schedstat") as f:
-            return int(f.read().split()[0])
-    except (OSError, TypeError, ValueError):
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                total += int(f.read().split()[0])
+    except (OSError, ValueError):
         return 0
+    return total
 
 
 def run(args: argparse.Namespace) -> dict:
-    from driver.app.mailbox import Mailbox
-    from driver.app.server import AppServer
+    from driver.app.bridge import AppBridge
+    from driver.app.shared import AppPort
     from driver.bus.transport import open_bus
     from driver.config import parse_config
     from driver.daemon import Daemon
@@ -111,13 +113,11 @@ def run(args: argparse.Namespace) -> dict:
         cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
                             "loop": {"status_every": 0.0, "rt_priority": chosen["rt_priority"],
                                      "spin": chosen["spin"], **({"cpu": cpu} if cpu is not None else {})}})
+        app_port = AppPort()
         daemon = Daemon(open_bus(interface="socketcand", port=port), cfg, status=None, owns_bus=True,
-                        mailbox=Mailbox())
+                        app=app_port)
         others = set(os.sched_getaffinity(0)) - ({cpu} if cpu is not None else set()) or None
-        ep_prio = (max(chosen["rt_priority"] - 1, 0) if args.endpoint_priority is None
-                   else args.endpoint_priority)
-        server = AppServer(daemon, "127.0.0.1", 0, rt_priority=ep_prio,
-                           cpus=others if ep_prio else None).start()
+        server = AppBridge(daemon, "127.0.0.1", 0, cpus=others).start()  # its own process, off the loop's CPU
         client = _spawn_client(server.port, others)
         import threading
 
@@ -141,11 +141,11 @@ def run(args: argparse.Namespace) -> dict:
                     client.stdin.write(f"run {args.segment}\n")
                     client.stdin.flush()
                 time.sleep(args.settle)
-                snap, cpu0, t0 = daemon.timing.snapshot(), _thread_cpu_ns(server.thread_id), time.monotonic()
+                snap, cpu0, t0 = daemon.timing.snapshot(), _process_cpu_ns(server.proc.pid), time.monotonic()
                 time.sleep(args.segment - args.settle)
                 segs[cond].append(daemon.timing.snapshot().minus(snap))
                 if cond == "with_app":
-                    ep_ns += _thread_cpu_ns(server.thread_id) - cpu0
+                    ep_ns += _process_cpu_ns(server.proc.pid) - cpu0
                     with_s += time.monotonic() - t0
                     out = json.loads(client.stdout.readline())
                     if "error" in out:
@@ -159,8 +159,9 @@ def run(args: argparse.Namespace) -> dict:
         loop.join(10)
         steal = cpu_census.steal_pct(ticks0, cpu_census.cpu_ticks())
         other = cpu_census.others(census0, cpu_census.snapshot(), total,
-                                  [os.getpid(), sim.pid, client.pid])
+                                  [os.getpid(), sim.pid, client.pid, server.proc.pid])
         server.stop()
+        app_port.close()
     finally:
         if client is not None and client.poll() is None:
             client.stdin.write("quit\n")
@@ -180,8 +181,7 @@ def run(args: argparse.Namespace) -> dict:
         "jitter_p99_growth_us": app["period_jitter_us"]["p99"] - base["period_jitter_us"]["p99"],
         "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
-        "rt_priority": chosen["rt_priority"], "endpoint_priority": ep_prio,
-        "endpoint_warnings": server.rt_warnings,
+        "rt_priority": chosen["rt_priority"],
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
         "targets": dict(TARGETS), "steal_pct": steal, "other_threads": other,
         "loadavg": os.getloadavg(),

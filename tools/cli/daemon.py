@@ -171,9 +171,9 @@ def _config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from driver.app.bridge import AppBridge, AppConfigError
     from driver.app.http import is_loopback
-    from driver.app.mailbox import Mailbox
-    from driver.app.server import AppConfigError, AppServer
+    from driver.app.shared import AppPort
     from driver.bus.transport import BusOpenError, bus_config, open_bus
     from driver.client import FirmwareError, NodeMissingError
     from driver.config import ConfigError
@@ -201,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"haptics daemon: {e}", file=err)
         return 2
     recorders = []
+    port = None
     try:
         if args.log_can:
             from tools.buslog.log import _writer
@@ -215,13 +216,15 @@ def run(args: argparse.Namespace) -> int:
             else:
                 recorders.append(LogProcess(_bus_argv(args), args.log_can))
         status = None if args.quiet else (lambda line: print(line, flush=True))
+        port = AppPort(cfg.telemetry_capacity) if args.app_port else None
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True,
-                        mailbox=Mailbox() if args.app_port else None)
-        app = (AppServer(daemon, args.app_host, args.app_port, args.app_token).start()
-               if args.app_port else None)
+                        app=port)
+        app = AppBridge(daemon, args.app_host, args.app_port, args.app_token).start() if port else None
     except (BusOpenError, ConfigError, ValueError, OSError) as e:  # AppConfigError is a ValueError
         if isinstance(e, AppConfigError):
             e = AppConfigError(f"{e} (--app-port 0 turns the endpoint off)")
+        if port is not None:
+            port.close()
         for r in recorders:
             if isinstance(r, CanRecorder):
                 r.stop()
@@ -255,6 +258,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
         if app is not None:
             app.stop()
+        if port is not None:
+            port.close()
     print("haptics daemon: stopped; brakes at zero current", flush=True)
     print(daemon.table(), flush=True)
     if args.telemetry:

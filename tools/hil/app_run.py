@@ -3,8 +3,9 @@
 The device is a :class:`~tools.hil.device.HilDevice` (lockstep by default: one sample per brake
 command, so a run does not depend on the machine's speed), the daemon is configured as
 :func:`~tools.hil.daemon_run.run_daemon` configures it (the scenario's scene, observer, the
-sensing's velocity filter) plus a mailbox, and its endpoint listens on a free loopback port. The
-daemon's ``run()`` blocks, so it runs in a thread; :meth:`AppRun.close` stops it (the brakes go
+sensing's velocity filter) plus a mailbox, and its endpoint listens on a free loopback port. The endpoint
+runs in its own process (as under ``haptics daemon``). The daemon's ``run()`` blocks, so it runs
+in a thread; :meth:`AppRun.close` stops it (the brakes go
 to zero, always), then the endpoint and the device. Device time (``state.t``) is the clock an app
 test should read: in lockstep it runs as fast as the loop answers, not at 1 kHz of wall time.
 """
@@ -16,8 +17,8 @@ import threading
 import time
 
 from driver.app import Device, connect
-from driver.app.mailbox import Mailbox
-from driver.app.server import AppServer
+from driver.app.bridge import AppBridge
+from driver.app.shared import AppPort
 from driver.daemon import Daemon
 from estimator.scenario import Scenario
 from estimator.sensing import Sensing
@@ -41,9 +42,10 @@ class AppRun:
                                     node_base=self.device.ids.base, lockstep=lockstep,
                                     timeout=self.options.timeout, scenario_file=scenario_file, config=config)
         self.token = token
-        self.server_kw = dict(server_kw or {})  # AppServer keywords (message_rate, max_clients, ...)
+        self.server_kw = dict(server_kw or {})  # AppServer keywords (message_rate, max_clients)
         self.daemon: Daemon | None = None
-        self.server: AppServer | None = None
+        self.server: AppBridge | None = None
+        self.app_port: AppPort | None = None
         self.client: Device | None = None
         self.summary: dict | None = None
         self.error: BaseException | None = None
@@ -53,9 +55,10 @@ class AppRun:
         dev = self.device
         try:
             dev.open()
+            self.app_port = AppPort()
             self.daemon = Daemon(dev.host_bus, self.config, velocity=dev.sensing.velocity_filter(dev.dt),
-                                 status=None, mailbox=Mailbox())
-            self.server = AppServer(self.daemon, "127.0.0.1", 0, self.token, **self.server_kw).start()
+                                 status=None, app=self.app_port)
+            self.server = AppBridge(self.daemon, "127.0.0.1", 0, self.token, server=self.server_kw).start()
             dev.start()
             self._thread = threading.Thread(target=self._run, name="hil-daemon", daemon=True)
             self._thread.start()
@@ -105,6 +108,8 @@ class AppRun:
             if self.server is not None:
                 self.server.stop()
             self.device.close()
+            if self.app_port is not None:
+                self.app_port.close()
         if self.error is not None:
             raise RuntimeError(f"the daemon's loop failed: {self.error!r}") from self.error
 
