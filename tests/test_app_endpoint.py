@@ -227,3 +227,18 @@ def test_a_non_loopback_host_needs_a_token() -> None:
     with pytest.raises(AppConfigError, match="not a loopback address.*--app-token"):
         AppBridge(FakeDaemon(), "0.0.0.0", 0)  # type: ignore[arg-type]
     AppBridge(FakeDaemon(), "0.0.0.0", 0, token="t")  # type: ignore[arg-type]  # with a token: fine
+
+
+def test_the_wall_example_runs_against_a_daemon_and_prints_the_push(hil_app) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(root / "examples" / "app_wall.py"), "--port", str(hil_app.hil.port),
+           "--seconds", "1.5"]
+    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = [x for x in out.stdout.splitlines() if x.strip()[:1].isdigit()]
+    assert len(lines) >= 10 and any("pushing" in x for x in lines), out.stdout
+    assert hil_app.hil.daemon.app_intent.kind == "release"  # it released when it ended

@@ -220,7 +220,7 @@ class AppBridge:
         self.lost = True
         port = self.daemon.app
         w = SlotWriter(port.block)  # type: ignore[union-attr]
-        w.seq = int(port.ints[SEQ])  # type: ignore[union-attr]
+        w.seq = port.ints[SEQ]  # type: ignore[union-attr]
         w.post(RELEASE)
         log.error("the app endpoint process ended (exit %s): apps are disconnected, brakes released",
                   self.proc.poll() if self.proc is not None else None)

@@ -17,7 +17,7 @@ from collections import OrderedDict
 
 from driver.telemetry import newest_rows
 
-from .shared import APPLIED, DUE, HEAD, NEVER, Block, SlotWriter
+from .shared import APPLIED, DUE, HEAD, NEVER, SEQ, Block, SlotWriter
 
 
 class RingView:
@@ -31,7 +31,7 @@ class RingView:
 
     @property
     def head(self) -> int:
-        return int(self._ints[HEAD])
+        return self._ints[HEAD]
 
     def newest(self, n: int = 1):
         return newest_rows(self.buf, self.head, n)
@@ -45,7 +45,7 @@ class Link:
         self.ring = RingView(block, fields)
         self.device = device
         self.slot = SlotWriter(block)
-        self.slot.seq = int(block.ints[APPLIED])  # the loop's newest seq: ours go on after it
+        self.slot.seq = block.ints[SEQ]  # the newest seq so far (an earlier endpoint's): ours go on after it
         self._posted: OrderedDict[int, tuple[str, dict]] = OrderedDict()  # seq -> (kind, scene)
         self._applied: tuple[str, dict] | None = None
         self.ctrl_fd, self.wake_fd = ctrl_fd, wake_fd
@@ -71,7 +71,7 @@ class Link:
 
     def applied(self) -> tuple[str, dict] | None:
         """(kind, scene) of the intent the loop acts on now; None: the daemon's own scene."""
-        seq = int(self.block.ints[APPLIED])
+        seq = self.block.ints[APPLIED]
         if seq and seq in self._posted:
             self._applied = self._posted[seq]
         return self._applied

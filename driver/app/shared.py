@@ -42,16 +42,19 @@ class Block:
 
     def __init__(self, shm: shared_memory.SharedMemory, capacity: int, width: int, owner: bool) -> None:
         self.shm, self.capacity, self.width, self.owner = shm, capacity, width, owner
-        self.ints = np.ndarray((N_INT,), dtype=np.int64, buffer=shm.buf, offset=0)
-        self.floats = np.ndarray((N_FLOAT,), dtype=np.float64, buffer=shm.buf, offset=8 * N_INT)
+        # memoryviews, not numpy: an item is a plain int/float in ~50 ns (a numpy scalar costs 4x)
+        self.ints = shm.buf[:8 * N_INT].cast("q")
+        self.floats = shm.buf[8 * N_INT:_RING_AT].cast("d")
 
     @classmethod
     def create(cls, capacity: int, width: int) -> Block:
         shm = shared_memory.SharedMemory(create=True, size=block_size(capacity, width))
         b = cls(shm, capacity, width, owner=True)
-        b.ints[:] = 0
+        for i in range(N_INT):
+            b.ints[i] = 0
         b.ints[DUE] = NEVER
-        b.floats[:] = 0.0
+        for i in range(N_FLOAT):
+            b.floats[i] = 0.0
         return b
 
     @classmethod
@@ -66,7 +69,8 @@ class Block:
         return np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=self.shm.buf, offset=_RING_AT)
 
     def close(self) -> None:
-        self.ints = self.floats = None  # type: ignore[assignment]  # views first, then the mapping
+        for v in (self.ints, self.floats):  # the views first, then the mapping
+            v.release()
         try:
             self.shm.close()
         except BufferError:
@@ -102,6 +106,7 @@ class AppPort:
         self.block = Block.create(capacity, width)
         self.ring = TelemetryRing(capacity, fields, buffer=self.block.ring_buffer())
         self.ints = self.block.ints  # the loop reads DUE and SLOT, writes HEAD and APPLIED
+        self._floats = self.block.floats
         self.steps: dict[int, object] = {}  # scene id -> its ControlStep (driver/app/bridge.py)
         self.scenes: dict[int, dict] = {}  # scene id -> the scene it renders (for status and tests)
         self.app_step: object = None  # the force/release step (set by the daemon)
@@ -112,13 +117,13 @@ class AppPort:
     def poll(self) -> Intent | None:
         """A new, whole intent from the slot, or None (nothing new, or torn: next cycle)."""
         ints = self.ints
-        s = int(ints[SLOT])
+        s = ints[SLOT]
         if s == self._last or s & 1:
             return None
-        seq, kind, sid, stamp, stale = (int(v) for v in ints[SEQ:STALE_NS + 1])
-        f = self.block.floats
-        force = (float(f[0]), float(f[1]), float(f[2]))
-        if int(ints[SLOT]) != s:
+        seq, kind, sid, stamp, stale = ints[SEQ], ints[KIND], ints[SCENE_ID], ints[STAMP_NS], ints[STALE_NS]
+        f = self._floats
+        force = (f[0], f[1], f[2])
+        if ints[SLOT] != s:
             return None
         self._last = s
         k = KINDS[kind]
@@ -141,7 +146,8 @@ class AppPort:
                 os.close(fd)
             except OSError:
                 pass
-        self.ring.buf = np.zeros((0, self.ring.width))  # drop the view before the mapping goes
+        self.ring.buf = np.zeros((1, self.ring.width))  # drop the views before the mapping goes
+        self.ring._mem = memoryview(self.ring.buf).cast("B")
         self.block.close()
 
 
@@ -157,11 +163,11 @@ class SlotWriter:
         """Publish one intent; returns its seq (the loop reports it back in APPLIED)."""
         ints, f = self.ints, self.floats
         self.seq += 1
-        s = int(ints[SLOT])
+        s = ints[SLOT]
         ints[SLOT] = s + 1  # odd: being written
-        ints[SEQ], ints[KIND], ints[SCENE_ID] = self.seq, KINDS.index(kind), scene_id
-        ints[STAMP_NS], ints[STALE_NS] = stamp_ns, int(round(stale_limit * 1e9))
-        f[0], f[1], f[2] = force
+        ints[SEQ], ints[KIND], ints[SCENE_ID] = self.seq, KINDS.index(kind), int(scene_id)
+        ints[STAMP_NS], ints[STALE_NS] = int(stamp_ns), int(round(stale_limit * 1e9))
+        f[0], f[1], f[2] = (float(v) for v in force)
         ints[SLOT] = s + 2  # even: whole
         return self.seq
 

@@ -2,12 +2,13 @@
 
 The daemon runs in this process and its app endpoint in its own (as under ``haptics daemon``),
 against ``haptics sim --start-hub`` in real time in another process, placed as ``haptics bench
-loop`` places them (default ``shared``; the endpoint off the loop's CPU).
-One run of the loop is cut into ``--pairs`` pairs of segments of ``--segment`` seconds each,
-alternating: no client, then a client (``tools/bench/app_client.py``, a third process on the
-other CPUs) subscribed at 1000 Hz and answering every state with a set_force (1000 Hz of
-commands). The loop's timing statistics are taken per segment (``driver.timing`` windows,
-without the first ``--settle`` s of each) and merged per condition::
+loop`` places them (default ``shared``; the endpoint off the loop's CPU). One run of the loop is
+cut into ``--pairs`` pairs of segments of ``--segment`` seconds each, alternating: no app, then an
+app (``tools/bench/app_client.py``, a third process on the other CPUs) subscribed at 1000 Hz and
+answering every state with a set_force (1000 Hz of commands) of the scenario's own desired force,
+so the loop renders the same force either way. The loop's timing statistics are taken per
+segment (``driver.timing`` windows, without the first ``--settle`` s of each) and merged per
+condition::
 
     {"without_app": {"compute_us": {"p50", "p99"}, "period_jitter_us": {"p50", "p99"}, ...},
      "with_app": {... + "endpoint_cpu_pct", "states_per_s", "commands_per_s"},
@@ -43,7 +44,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--segment", type=float, default=8.0, metavar="S", help="seconds per segment (default 8)")
     p.add_argument("--settle", type=float, default=1.0, metavar="S",
                    help="seconds at the start of each segment left out (default 1)")
-    p.add_argument("--scenario", default="3", metavar="ID", help="the emulator's scenario (default 3)")
+    p.add_argument("--scenario", type=int, default=3, metavar="ID",
+                   help="the paper scenario the emulator runs and the daemon renders (default 3)")
     p.add_argument("--placement", choices=("shared", "apart"), default=None,
                    help="as `haptics bench loop --placement` (default: shared where SCHED_FIFO is permitted)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="as in `haptics bench loop`")
@@ -109,8 +111,7 @@ def run(args: argparse.Namespace) -> dict:
             if time.monotonic() > end or sim.poll() is not None:
                 raise RuntimeError(f"the emulator's hub did not start{stop_child(sim)}")
             time.sleep(0.05)
-        scenario = int(args.scenario) if str(args.scenario).isdigit() else args.scenario
-        cfg = parse_config({"scene": {"type": "profile", "scenario": scenario},
+        cfg = parse_config({"scene": {"type": "profile", "scenario": args.scenario},
                             "loop": {"status_every": 0.0, "rt_priority": chosen["rt_priority"],
                                      "spin": chosen["spin"], **({"cpu": cpu} if cpu is not None else {})}})
         app_port = AppPort()
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> dict:
                         app=app_port)
         others = set(os.sched_getaffinity(0)) - ({cpu} if cpu is not None else set()) or None
         server = AppBridge(daemon, "127.0.0.1", 0, cpus=others).start()  # its own process, off the loop's CPU
-        client = _spawn_client(server.port, others)
+        client = _spawn_client(server.port, int(args.scenario), others)
         import threading
 
         result: dict = {}
@@ -193,7 +194,7 @@ def run(args: argparse.Namespace) -> dict:
     return out
 
 
-def _spawn_client(port: int, cpus: set[int] | None):
+def _spawn_client(port: int, scenario: int, cpus: set[int] | None):
     import subprocess
 
     from tools.bench.loop import ROOT
@@ -202,7 +203,8 @@ def _spawn_client(port: int, cpus: set[int] | None):
         if cpus:
             os.sched_setaffinity(0, cpus)
 
-    p = subprocess.Popen([sys.executable, "-m", "tools.bench.app_client", str(port)], cwd=ROOT,
+    p = subprocess.Popen([sys.executable, "-m", "tools.bench.app_client", str(port), str(scenario)],
+                         cwd=ROOT,
                          env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdin=subprocess.PIPE,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=setup)
     line = p.stdout.readline()
