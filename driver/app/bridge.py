@@ -72,8 +72,8 @@ class AppBridge:
     """``AppBridge(daemon, host, port, token).start()`` … ``stop()``; ``port`` 0 picks a free one."""
 
     def __init__(self, daemon: Daemon, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 token: str | None = None, *, cpus: set[int] | None = None, server: dict | None = None,
-                 start_timeout: float = 30.0) -> None:
+                 token: str | None = None, *, cpus: set[int] | None = None, rt_priority: int = 0,
+                 server: dict | None = None, start_timeout: float = 30.0) -> None:
         if daemon.app is None:
             raise AppConfigError("the daemon was made without an app port: Daemon(..., app=AppPort(...))")
         if token is not None and not token:
@@ -84,7 +84,9 @@ class AppBridge:
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise AppConfigError(f"--app-port: expected 0..65535, got {port!r}")
         self.daemon, self.host, self.port, self.token = daemon, host, port, token
-        self.cpus, self.server_kw, self.start_timeout = cpus, dict(server or {}), start_timeout
+        #: where the endpoint process runs: its CPUs (None: any) and SCHED_FIFO priority (0: normal)
+        self.cpus, self.rt_priority = cpus, rt_priority
+        self.server_kw, self.start_timeout = dict(server or {}), start_timeout
         self.proc: subprocess.Popen | None = None
         self.lost = False  # the endpoint process died while the daemon ran
         self._sock: socket.socket | None = None
@@ -105,16 +107,21 @@ class AppBridge:
                "fields": [list(f) for f in ring.fields], "host": self.host, "port": self.port,
                "token": self.token, "device": device_info(self.daemon), "ctrl_fd": theirs.fileno(),
                "wake_fd": port_obj.read_fd, "server": self.server_kw}  # type: ignore[union-attr]
-        cpus = self.cpus
+        cpus, prio = self.cpus, self.rt_priority
 
         def setup() -> None:  # in the child: never on the loop's CPU when told so
             if cpus:
                 os.sched_setaffinity(0, cpus)
+            if prio:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                except OSError:
+                    pass  # refused: normal scheduling (the bench reports what it asked)
 
         fds = (theirs.fileno(), port_obj.read_fd)  # type: ignore[union-attr]
         self.proc = subprocess.Popen([sys.executable, "-m", "driver.app.endpoint"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, pass_fds=fds,
-                                     preexec_fn=setup if cpus else None)
+                                     preexec_fn=setup if cpus or prio else None)
         theirs.close()
         self._sock = mine
         self.proc.stdin.write(json.dumps(cfg) + "\n")  # type: ignore[union-attr]

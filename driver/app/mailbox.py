@@ -1,23 +1,17 @@
-"""The single-slot mailbox between the app endpoint (its own thread) and the 1 kHz loop.
+"""What an app asks of the 1 kHz loop: an :class:`Intent`, the whole of it at once.
 
 The endpoint composes the WHOLE control intent (which ControlStep, which desired force, since
-when, how long it stays fresh) as one immutable :class:`Intent` and publishes it with one attribute
-store; the loop reads the slot once per cycle (one attribute load) and acts on the newest intent.
-Both are atomic under the GIL, so there is no lock for either side to wait on, and a newer intent
-simply replaces one the loop has not seen yet: an intent is a state, not an event, so losing an
-older one loses nothing (the last command wins, as it would one cycle later anyway).
-
-Everything expensive (validating a message, building a scene's ControlStep) happens in the
-endpoint's thread before the store; the loop only compares, copies a tuple and checks an age.
+when, how long it stays fresh) and publishes it into the single-slot mailbox in shared memory
+(driver/app/shared.py); the loop reads the slot once per cycle and acts on the newest intent. An
+intent is a state, not an event, so a newer one replacing one the loop has not seen yet loses
+nothing (the last command wins, as it would one cycle later anyway).
 """
 
 from __future__ import annotations
 
-import itertools
-import time
 from typing import NamedTuple
 
-from estimator.mat3 import ZERO3, Vec3
+from estimator.mat3 import Vec3
 
 #: what an intent asks the loop to do
 FORCE = "force"  # render the app's desired force (stale → zero)
@@ -38,22 +32,4 @@ class Intent(NamedTuple):
     scene: dict  # the scene as the daemon's vocabulary describes it ({"type": "none"} for FORCE)
 
 
-class Mailbox:
-    """One slot: ``post`` from the endpoint's thread, ``slot`` read by the loop once per cycle."""
-
-    def __init__(self) -> None:
-        self.slot: Intent | None = None  # None: no app has commanded; the daemon's own scene runs
-        self._seq = itertools.count(1)
-
-    def post(self, kind: str, step: object, *, force: Vec3 = ZERO3, stale_limit: float = DEFAULT_STALE_LIMIT,
-             scene: dict | None = None) -> Intent:
-        """Publish a new intent (replacing any the loop has not read yet); returns it."""
-        if kind not in KINDS:
-            raise ValueError(f"intent kind must be one of {', '.join(KINDS)}, got {kind!r}")
-        intent = Intent(next(self._seq), kind, step, force, time.perf_counter_ns(),
-                        int(round(stale_limit * 1e9)), scene if scene is not None else {"type": "none"})
-        self.slot = intent  # one store: the loop sees the old intent or this one, never a mix
-        return intent
-
-
-__all__ = ["DEFAULT_STALE_LIMIT", "FORCE", "Intent", "KINDS", "Mailbox", "RELEASE", "SCENE"]
+__all__ = ["DEFAULT_STALE_LIMIT", "FORCE", "Intent", "KINDS", "RELEASE", "SCENE"]

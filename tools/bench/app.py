@@ -52,6 +52,10 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu", type=int, default=_default_cpu(), metavar="N", help="the loop's CPU (-1: none)")
     p.add_argument("--spin", type=float, default=None, metavar="S", help="the daemon's loop.spin")
     p.add_argument("--sim-spin", type=float, default=None, metavar="S", help="the emulator's --spin")
+    p.add_argument("--app-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority of the endpoint and the app processes, on the CPUs the loop "
+                        "does not use (default 1 when the loop has SCHED_FIFO, else 0: normal scheduling; "
+                        "at normal priority their latency is the scheduler's on a busy machine)")
 
 
 def _say(line: str) -> None:
@@ -118,8 +122,9 @@ def run(args: argparse.Namespace) -> dict:
         daemon = Daemon(open_bus(interface="socketcand", port=port), cfg, status=None, owns_bus=True,
                         app=app_port)
         others = set(os.sched_getaffinity(0)) - ({cpu} if cpu is not None else set()) or None
-        server = AppBridge(daemon, "127.0.0.1", 0, cpus=others).start()  # its own process, off the loop's CPU
-        client = _spawn_client(server.port, int(args.scenario), others)
+        app_prio = (1 if chosen["rt_priority"] else 0) if args.app_priority is None else args.app_priority
+        server = AppBridge(daemon, "127.0.0.1", 0, cpus=others, rt_priority=app_prio).start()
+        client = _spawn_client(server.port, int(args.scenario), others, app_prio)
         import threading
 
         result: dict = {}
@@ -182,7 +187,7 @@ def run(args: argparse.Namespace) -> dict:
         "jitter_p99_growth_us": app["period_jitter_us"]["p99"] - base["period_jitter_us"]["p99"],
         "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
-        "rt_priority": chosen["rt_priority"],
+        "rt_priority": chosen["rt_priority"], "app_priority": app_prio,
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
         "targets": dict(TARGETS), "steal_pct": steal, "other_threads": other,
         "loadavg": os.getloadavg(),
@@ -194,7 +199,7 @@ def run(args: argparse.Namespace) -> dict:
     return out
 
 
-def _spawn_client(port: int, scenario: int, cpus: set[int] | None):
+def _spawn_client(port: int, scenario: int, cpus: set[int] | None, prio: int):
     import subprocess
 
     from tools.bench.loop import ROOT
@@ -202,6 +207,11 @@ def _spawn_client(port: int, scenario: int, cpus: set[int] | None):
     def setup() -> None:
         if cpus:
             os.sched_setaffinity(0, cpus)
+        if prio:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except OSError:
+                pass
 
     p = subprocess.Popen([sys.executable, "-m", "tools.bench.app_client", str(port), str(scenario)],
                          cwd=ROOT,
