@@ -28,6 +28,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 
 import numpy as np
@@ -102,12 +103,15 @@ def run(args: argparse.Namespace) -> dict:
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]
-    total = args.pairs * 2 * args.segment + 30.0
+    total = args.pairs * 2 * (args.segment + 1.5) + 30.0
     sim = client = None
     try:
         sim = _spawn(["sim", "--port", str(port), "--start-hub", "--spin", str(chosen["sim_spin"]),
-                      "--scenario", str(args.scenario), "--duration", str(total + 60), "--status-every", "0"],
+                      "--scenario", str(args.scenario), "--duration", str(total + 60), "--status-every", "1"],
                      kids["sim_prio"], kids["sim_cpus"])
+        sim_lines: list[tuple[float, str]] = []  # (when, line): the emulator's own lateness, per second
+        threading.Thread(target=lambda: sim_lines.extend((time.monotonic(), x) for x in sim.stdout),
+                         daemon=True).start()
         from driver.bus.hub import hub_is_listening
 
         end = time.monotonic() + 30
@@ -125,8 +129,6 @@ def run(args: argparse.Namespace) -> dict:
         app_prio = (1 if chosen["rt_priority"] else 0) if args.app_priority is None else args.app_priority
         server = AppBridge(daemon, "127.0.0.1", 0, cpus=others, rt_priority=app_prio).start()
         client = _spawn_client(server.port, int(args.scenario), others, app_prio)
-        import threading
-
         result: dict = {}
         loop = threading.Thread(target=lambda: result.update(daemon.run(duration=total)), daemon=True)
         census0, ticks0 = cpu_census.snapshot(), cpu_census.cpu_ticks()
@@ -136,6 +138,8 @@ def run(args: argparse.Namespace) -> dict:
                 raise RuntimeError(f"the loop stopped before it ran: {result}")
             time.sleep(0.05)
         segs: dict[str, list] = {"without_app": [], "with_app": []}
+        late: dict[str, int] = {"without_app": 0, "with_app": 0}  # emulator releases > 0.1 ms late
+        per_segment: list[dict] = []
         rtt: list[float] = []
         states = commands = 0
         ep_ns = 0
@@ -148,8 +152,17 @@ def run(args: argparse.Namespace) -> dict:
                     client.stdin.flush()
                 time.sleep(args.settle)
                 snap, cpu0, t0 = daemon.timing.snapshot(), _process_cpu_ns(server.proc.pid), time.monotonic()
+                late0 = _late(sim_lines, t0)
                 time.sleep(args.segment - args.settle)
-                segs[cond].append(daemon.timing.snapshot().minus(snap))
+                window = daemon.timing.snapshot().minus(snap)
+                segs[cond].append(window)
+                time.sleep(1.1)  # the emulator's next status line covers the segment's end
+                n_late = _late(sim_lines, t0 + args.segment - args.settle) - late0
+                late[cond] += n_late
+                w = window.summary()
+                per_segment.append({"condition": cond, "compute_p99_us": w["compute_us"]["p99"],
+                                    "jitter_p99_us": w["period_jitter_us"]["p99"], "cycles": w["cycles"],
+                                    "emulator_late_over_100us": n_late})
                 if cond == "with_app":
                     ep_ns += _process_cpu_ns(server.proc.pid) - cpu0
                     with_s += time.monotonic() - t0
@@ -175,6 +188,7 @@ def run(args: argparse.Namespace) -> dict:
         stop_child(client)
         stop_child(sim)
     base, app = _merge(segs["without_app"]), _merge(segs["with_app"])
+    base["emulator_late_over_100us"], app["emulator_late_over_100us"] = late["without_app"], late["with_app"]
     seconds = args.pairs * args.segment
     app.update(endpoint_cpu_pct=round(100.0 * ep_ns / 1e9 / max(with_s, 1e-9), 2),
                states_per_s=round(states / seconds, 1), commands_per_s=round(commands / seconds, 1))
@@ -185,7 +199,7 @@ def run(args: argparse.Namespace) -> dict:
                           "p99": float(np.percentile(r, 99)) if len(r) else None, "n": int(len(r))},
         "compute_p99_growth_pct": 100.0 * (app["compute_us"]["p99"] / base["compute_us"]["p99"] - 1.0),
         "jitter_p99_growth_us": app["period_jitter_us"]["p99"] - base["period_jitter_us"]["p99"],
-        "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
+        "segments": per_segment, "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
         "rt_priority": chosen["rt_priority"], "app_priority": app_prio,
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
@@ -197,6 +211,15 @@ def run(args: argparse.Namespace) -> dict:
                           and out["round_trip_ms"]["p50"] is not None
                           and out["round_trip_ms"]["p50"] <= TARGETS["round_trip_p50_ms"])
     return out
+
+
+def _late(lines: list[tuple[float, str]], before: float) -> int:
+    """The emulator's count of releases > 0.1 ms late in its last status line before ``before``."""
+    from tools.bench.loop import emulator_lateness
+
+    text = "".join(x for t, x in list(lines) if t <= before)
+    got = emulator_lateness(text)
+    return got[0] if got else 0
 
 
 def _spawn_client(port: int, scenario: int, cpus: set[int] | None, prio: int):
