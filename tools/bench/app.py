@@ -53,6 +53,10 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu", type=int, default=_default_cpu(), metavar="N", help="the loop's CPU (-1: none)")
     p.add_argument("--spin", type=float, default=None, metavar="S", help="the daemon's loop.spin")
     p.add_argument("--sim-spin", type=float, default=None, metavar="S", help="the emulator's --spin")
+    p.add_argument("--sim-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority of the emulator (default: as `haptics bench loop` places it, "
+                        "normal priority when shared); with --sim-spin 0 a FIFO emulator blocks between its "
+                        "samples, and other processes cannot delay its releases")
     p.add_argument("--app-priority", type=int, default=None, metavar="P",
                    help="SCHED_FIFO priority of the endpoint and the app processes, on the CPUs the loop "
                         "does not use (default 1 when the loop has SCHED_FIFO, else 0: normal scheduling; "
@@ -100,6 +104,8 @@ def run(args: argparse.Namespace) -> dict:
     args.floor, args.hub = 0.0, "emulator"  # what resolve_placement reads besides ours
     placement, chosen, note = resolve_placement(args, cpu)
     kids = children(placement, cpu, chosen["rt_priority"])
+    if args.sim_priority is not None:
+        kids["sim_prio"] = args.sim_priority
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]
@@ -201,7 +207,8 @@ def run(args: argparse.Namespace) -> dict:
         "jitter_p99_growth_us": app["period_jitter_us"]["p99"] - base["period_jitter_us"]["p99"],
         "segments": per_segment, "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
-        "rt_priority": chosen["rt_priority"], "app_priority": app_prio,
+        "rt_priority": chosen["rt_priority"], "app_priority": app_prio, "sim_priority": kids["sim_prio"],
+        "sim_spin_s": chosen["sim_spin"],
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
         "targets": dict(TARGETS), "steal_pct": steal, "other_threads": other,
         "loadavg": os.getloadavg(),
