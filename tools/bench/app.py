@@ -2,7 +2,10 @@
 
 The daemon runs in this process and its app endpoint in its own (as under ``haptics daemon``),
 against ``haptics sim --start-hub`` in real time in another process, placed as ``haptics bench
-loop`` places them (default ``shared``; the endpoint off the loop's CPU). One run of the loop is
+loop`` places them (default ``shared``), except that the emulator runs at SCHED_FIFO 5 below a FIFO
+loop and blocks between its samples: spinning at normal priority, other processes of a busy
+machine delayed the device's releases (chain jitter p99 ~1400 µs against 130–210 µs so, measured
+here). The endpoint and the app run off the loop's CPU, at SCHED_FIFO 1 by default. One run of the loop is
 cut into ``--pairs`` pairs of segments of ``--segment`` seconds each, alternating: no app, then an
 app (``tools/bench/app_client.py``, a third process on the other CPUs) subscribed at 1000 Hz and
 answering every state with a set_force (1000 Hz of commands) of the scenario's own desired force,
