@@ -242,3 +242,20 @@ def test_the_wall_example_runs_against_a_daemon_and_prints_the_push(hil_app) -> 
     lines = [x for x in out.stdout.splitlines() if x.strip()[:1].isdigit()]
     assert len(lines) >= 10 and any("pushing" in x for x in lines), out.stdout
     assert hil_app.hil.daemon.app_intent.kind == "release"  # it released when it ended
+
+
+def test_a_dead_endpoint_process_releases_the_brakes_and_the_loop_goes_on(hil_app) -> None:
+    run = hil_app.hil
+    hil_app.set_scene(type="viscous", b=3.0)
+    deadline = time.monotonic() + 10
+    while run.daemon.app_intent is None or run.daemon.app_intent.kind != "scene":
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    run.server.proc.kill()  # the endpoint process dies; the daemon's bridge notices
+    while run.daemon.app_intent.kind != "release":
+        assert time.monotonic() < deadline, "the scene outlived its endpoint"
+        time.sleep(0.01)
+    assert run.server.lost
+    c0 = run.daemon.cycles
+    time.sleep(0.2)
+    assert run.daemon.cycles > c0 and run.daemon.step_errors == 0 and run.error is None
