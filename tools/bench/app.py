@@ -60,6 +60,9 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority of the emulator (default: 5 below a FIFO loop, blocking between "
                         "its samples (--sim-spin 0), so other processes cannot delay the device's releases; "
                         "0: as `haptics bench loop` places it)")
+    p.add_argument("--control-load", type=float, default=None, metavar="DUTY",
+                   help="control experiment: instead of the app, a process on the same CPUs and priority "
+                        "doing JSON work for DUTY (0..1) of every millisecond (the endpoint stays idle)")
     p.add_argument("--app-priority", type=int, default=None, metavar="P",
                    help="SCHED_FIFO priority of the endpoint and the app processes, on the CPUs the loop "
                         "does not use (default 1 when the loop has SCHED_FIFO, else 0: normal scheduling; "
@@ -161,7 +164,8 @@ def run(args: argparse.Namespace) -> dict:
             for cond in ("without_app", "with_app"):
                 _say(f"bench app: pair {i + 1}/{args.pairs}, {cond.replace('_', ' ')} ({args.segment:g} s)")
                 if cond == "with_app":
-                    client.stdin.write(f"run {args.segment}\n")
+                    client.stdin.write(f"run {args.segment}\n" if args.control_load is None
+                                       else f"burn {args.segment} {args.control_load}\n")
                     client.stdin.flush()
                 time.sleep(args.settle)
                 snap, cpu0, t0 = daemon.timing.snapshot(), _process_cpu_ns(server.proc.pid), time.monotonic()
@@ -214,7 +218,8 @@ def run(args: argparse.Namespace) -> dict:
         "jitter_p99_growth_us": app["period_jitter_us"]["p99"] - base["period_jitter_us"]["p99"],
         "segments": per_segment, "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
-        "rt_priority": chosen["rt_priority"], "app_priority": app_prio, "sim_priority": kids["sim_prio"],
+        "control_load": args.control_load, "rt_priority": chosen["rt_priority"], "app_priority": app_prio,
+        "sim_priority": kids["sim_prio"],
         "sim_spin_s": chosen["sim_spin"],
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
         "targets": dict(TARGETS), "steal_pct": steal, "other_threads": other,

@@ -10,6 +10,8 @@ end of a segment it sets the daemon's scene back to the scenario's profile and u
 Driven through stdin, one command a line::
 
     run SECONDS   → drive; prints one JSON line {"rtt_ms": [...], "states", "commands"}
+    burn SECONDS DUTY → no app: JSON work for DUTY of every millisecond (the control experiment:
+                    CPU load off the loop's CPU, without the endpoint); prints {"rtt_ms": [], ...}
     quit
 """
 
@@ -56,6 +58,19 @@ def drive(ws, scenario: int, seconds: float) -> dict:
     return {"rtt_ms": rtt, "states": states, "commands": commands, "seconds": seconds}
 
 
+def burn(seconds: float, duty: float) -> dict:
+    """Python work like an app's (JSON both ways) for ``duty`` of each ms, idle the rest."""
+    state = {"type": "state", "t": 0.0, **{k: [0.1, 0.2, 0.3] for k in ("x", "xdot", "theta", "F_hat", "F_d",
+                                                                      "F_rendered", "currents", "F_true")}}
+    end = time.monotonic() + seconds
+    while (now := time.monotonic()) < end:
+        stop = now + duty * 1e-3
+        while time.monotonic() < stop:
+            json.loads(json.dumps(state))
+        time.sleep(max(0.0, (1.0 - duty) * 1e-3))
+    return {"rtt_ms": [], "states": 0, "commands": 0, "seconds": seconds}
+
+
 def main(argv: list[str]) -> int:
     port, scenario = int(argv[0]), int(argv[1])
     with connect(f"ws://127.0.0.1:{port}/ws", proxy=None, compression=None) as ws:
@@ -65,9 +80,10 @@ def main(argv: list[str]) -> int:
             cmd = line.split()
             if not cmd or cmd[0] == "quit":
                 break
-            if cmd[0] == "run":
+            if cmd[0] in ("run", "burn"):
                 try:
-                    out = drive(ws, scenario, float(cmd[1]))
+                    out = (drive(ws, scenario, float(cmd[1])) if cmd[0] == "run"
+                           else burn(float(cmd[1]), float(cmd[2])))
                 except Exception as err:  # reported to the bench, which fails with it
                     out = {"error": f"{type(err).__name__}: {err}"}
                 print(json.dumps(out), flush=True)
