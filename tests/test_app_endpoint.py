@@ -66,20 +66,18 @@ def test_a_wall_pushes_back_along_its_normal_while_the_hand_presses_into_it(hil_
 
 
 def test_set_force_is_rendered_then_released_when_the_app_goes_quiet(hil_app) -> None:
-    hil_app.set_stale_limit(0.05)
+    hil_app.set_stale_limit(0.2)
     hil_app.subscribe(500.0)
+    t_sent = time.monotonic()  # the stale clock starts when the endpoint receives it: later
     hil_app.set_force([0.0, 0.0, -0.3])
-    seen = None
+    fresh = []
     for s in hil_app.states(500.0):
-        if s.status["control"] == "force" and not s.status["force_stale"]:
-            seen = s
-            break
-    assert seen.F_d == (0.0, 0.0, -0.3)
-    t_last = time.monotonic()
-    for s in hil_app.states(500.0):
-        if s.status["force_stale"]:
-            break
-    assert 0.04 <= time.monotonic() - t_last <= 0.5  # 50 ms stale limit, wall clock
+        if s.status["control"] == "force":
+            if s.status["force_stale"]:
+                break
+            fresh.append(s)
+    assert 0.2 <= time.monotonic() - t_sent <= 2.0  # 200 ms stale limit, wall clock (loose above)
+    assert fresh and all(f.F_d == (0.0, 0.0, -0.3) for f in fresh)  # rendered until then
     assert s.F_d == (0.0, 0.0, 0.0) and s.currents == (0.0, 0.0, 0.0)
 
 
