@@ -226,6 +226,8 @@ def _section(doc: dict, name: str) -> dict:
 
 def _scenario(scene: dict) -> Scenario:
     sid = scene.get("scenario")
+    if isinstance(sid, bool) or not isinstance(sid, int | str):  # a list or table is no id (nor hashable)
+        raise _fail("scene.scenario", "a scenario id (an integer or a string)", sid)
     try:
         if "scenario_file" in scene:
             table = {str(s.id): s for s in load_scenario_file(scene["scenario_file"])}
@@ -263,6 +265,14 @@ def _scene(sec: dict) -> dict:
         except SceneError as err:
             raise ConfigError(f"config key 'scene.{err.key}'{err.text}") from None
     return out
+
+
+def parse_scene(sec: dict) -> dict:
+    """A ``[scene]`` table (or an app's ``set_scene`` scene) checked and normalised; raises
+    :class:`ConfigError` naming the bad key (``scene.KEY``)."""
+    if not isinstance(sec, dict):
+        raise _fail("scene", "a table with a type", sec)
+    return _scene(sec)
 
 
 # ---------------------------------------------------------------------- parsing

@@ -32,13 +32,14 @@ import numpy as np
 #: (name, width) of each quantity in a row, in order
 FIELDS: tuple[tuple[str, int], ...] = (
     ("t", 1), ("k", 1), ("counter", 1), ("flags", 1),
-    ("theta", 3), ("theta_dot", 3), ("x", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
-    ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
+    ("theta", 3), ("theta_dot", 3), ("x", 3), ("xdot", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
+    ("F_rendered", 3), ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
 )
 #: ``flags`` column bits: the node was booting; the loop state was (re)initialised at this sample;
 #: the ControlStep failed at this sample (zero current was sent); the node flagged the reading as a
-#: glitch (the last good angles were used)
-FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH = 1, 2, 4, 8
+#: glitch (the last good angles were used); an app's set_force was older than its stale limit (zero
+#: desired force was rendered instead)
+FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH, FLAG_APP_STALE = 1, 2, 4, 8, 16
 FORMATS = (".npz", ".csv")
 #: rows kept in memory without a telemetry path: 60 s at 1 kHz (60000 × 34 float64 ≈ 16 MB)
 KEEP_ROWS = 60_000
@@ -73,13 +74,18 @@ def split(rows: np.ndarray, fields: Sequence[tuple[str, int]] = FIELDS) -> dict[
 class TelemetryRing:
     """Fixed-capacity ring of float64 rows; one writer (the loop), one reader (the writer thread)."""
 
-    def __init__(self, capacity: int = 16384, fields: Sequence[tuple[str, int]] = FIELDS) -> None:
+    def __init__(self, capacity: int = 16384, fields: Sequence[tuple[str, int]] = FIELDS,
+                 buffer=None) -> None:
         if capacity < 2:
             raise ValueError(f"telemetry capacity must be ≥ 2 rows, got {capacity!r}")
         self.fields = tuple(fields)
         self.width = sum(w for _, w in self.fields)
         self.capacity = int(capacity)
-        self.buf = np.full((self.capacity, self.width), np.nan)
+        if buffer is None:
+            self.buf = np.full((self.capacity, self.width), np.nan)
+        else:  # e.g. shared memory another process reads (driver/app/shared.py)
+            self.buf = np.ndarray((self.capacity, self.width), dtype=np.float64, buffer=buffer)
+            self.buf[:] = np.nan
         self._mem = memoryview(self.buf).cast("B")
         self._row = struct.Struct(f"<{self.width}d")
         self._stride = 8 * self.width
@@ -121,6 +127,25 @@ class TelemetryRing:
         else:
             rows = np.concatenate([self.buf[a:], self.buf[:b]])
         return rows, end, lost
+
+    def newest(self, n: int = 1) -> tuple[np.ndarray, int]:
+        """A copy of the ``n`` newest rows written (oldest first) and the newest row's number (-1:
+        none yet), for a reader in another thread (the app endpoint). The newest row may still be
+        patched by the loop (its TRUTH frame); each row is read whole, under the GIL, so never
+        half-written: ``write`` packs a row in one C call before it advances ``head``."""
+        return newest_rows(self.buf, self.head, n)
+
+
+def newest_rows(buf: np.ndarray, head: int, n: int = 1) -> tuple[np.ndarray, int]:
+    """The ``n`` newest of ``head`` rows written into the ring buffer ``buf`` (a copy, oldest first)
+    and the newest row's number; see :meth:`TelemetryRing.newest`."""
+    cap = len(buf)
+    n = min(n, head, cap - 1)
+    if n <= 0:
+        return buf[:0].copy(), head - 1
+    a, b = (head - n) % cap, head % cap
+    rows = buf[a:b].copy() if a < b else np.concatenate([buf[a:], buf[:b]])
+    return rows, head - 1
 
 
 def row_writer(ring: TelemetryRing) -> Callable[..., int]:
