@@ -15,7 +15,8 @@ def test_report_json_contract_and_plots(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["realtime_factor"] > 0
     rows = doc["rows"]
-    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum", "jkf", "jkf_rate", "jkf_brake"]
+    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum", "momentum_lead", "jkf",
+                                              "jkf_rate", "jkf_brake"]
     for r in rows:
         assert r["scenario"] == 1 and r["gain"] > 0
         for k in ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct"):

@@ -60,10 +60,10 @@ def test_default_sensing_is_ideal_and_unchanged():
 
 
 @pytest.mark.parametrize("sid,est,dir_max,mag_max", [
-    # measured at 14 bits (default q): S1 ndo 3.95° 5.8 %, ndo_best 21° 26 %, momentum 43° 38 %;
-    # S2 ndo 13.4° 11.3 %, ndo_best 4.9° 7.2 %, momentum 7.7° 8.6 %. Bounds ≈ 1.5× those.
-    (1, "ndo", 6.0, 9.0), (1, "momentum", 65.0, 60.0),
-    (2, "ndo_best", 7.5, 11.0), (2, "momentum", 12.0, 13.0),
+    # measured at 14 bits (default q; the encoder gain rule: momentum 200 1/s, ndo_best 0.02): S1 ndo
+    # 3.95° 5.8 %, momentum 9.6° 4.8 %; S2 ndo_best 13.4° 11.3 %, momentum 9.3° 16.5 %. Bounds ≈ 1.5×.
+    (1, "ndo", 6.0, 9.0), (1, "momentum", 15.0, 7.5),
+    (2, "ndo_best", 20.0, 17.0), (2, "momentum", 14.0, 25.0),
 ])
 def test_encoder_kalman_errors_are_finite_and_reasonable(sid, est, dir_max, mag_max):
     res = runner.run_scenario(SCN[sid], est, sensing=Sensing("encoder_kalman", 14))
