@@ -22,6 +22,14 @@ Defaults that the paper does not give (documented, configurable):
 * ``encoder_bits`` 14 (16384 counts per revolution).
 * ``gravity`` (0, 0, 9.81) m/s² in world coordinates: the paper's G(θ) signs correspond to the
   device z axis pointing along gravity. Scenarios switch it off, as the paper does.
+* ``encoder_offsets`` (0, 0, 0) rad: what each encoder reads with its joint at θ = 0; the host
+  subtracts them from the decoded angles.
+
+A device of one's own is described by a device file (``estimator/device_file.py``, docs/devices.md),
+which sets these fields. The lumped model (``estimator.dynamics``) depends on the bodies only
+through I_a, m and the arm's gravity moment, so those are all an identification can measure: a
+device file may give them directly (``I_a_lumped``, ``m_lumped``, ``arm_moment_lumped``), and they
+then replace the values computed from I_m, m_a, m_b and m_c.
 """
 
 from __future__ import annotations
@@ -59,20 +67,34 @@ class DeviceParams:
     brake_max_current: float = 0.5  # [A]
     encoder_bits: int = 14
     gravity: tuple[float, float, float] = field(default=(0.0, 0.0, 9.81))  # [m/s²], world frame
+    #: what each encoder reads with its joint at θ = 0 [rad]; the host subtracts it
+    encoder_offsets: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # lumped values measured on a device (``haptics identify``); None: computed from the bodies
+    I_a_lumped: float | None = None  # [kg·m²]
+    m_lumped: float | None = None  # [kg]
+    arm_moment_lumped: float | None = None  # [kg·m]
 
     @property
     def I_a(self) -> float:
-        """Lumped arm inertia about the actuated joint, I_a = I_m + m_a a²/3 + m_b a² [kg·m²]."""
+        """Lumped arm inertia about the actuated joint, I_a = I_m + m_a a²/3 + m_b a² [kg·m²]
+        (or the measured ``I_a_lumped``)."""
+        if self.I_a_lumped is not None:
+            return self.I_a_lumped
         return self.I_m + self.m_a * self.a**2 / 3.0 + self.m_b * self.a**2
 
     @property
     def m(self) -> float:
-        """Lumped platform mass m = 3 m_b + m_c [kg]."""
+        """Lumped platform mass m = 3 m_b + m_c [kg] (or the measured ``m_lumped``)."""
+        if self.m_lumped is not None:
+            return self.m_lumped
         return 3.0 * self.m_b + self.m_c
 
     @property
     def arm_gravity_moment(self) -> float:
-        """a (m_a/2 + m_b) [kg·m], the arm term of G(θ) per unit gravity."""
+        """a (m_a/2 + m_b) [kg·m], the arm term of G(θ) per unit gravity (or the measured
+        ``arm_moment_lumped``)."""
+        if self.arm_moment_lumped is not None:
+            return self.arm_moment_lumped
         return self.a * (self.m_a / 2.0 + self.m_b)
 
     def without_gravity(self) -> DeviceParams:

@@ -12,10 +12,13 @@ A scenario file is TOML with one ``[[scenario]]`` table per scenario::
     hand = { stiffness = 400.0, damping = 2.0 }   # hand impedance to `rest` (default: start)
     observer = { ndo_gain = 0.02, ndo_best_gain = 0.4, momentum_gain = 5000.0 }
     hysteresis = false
+    plant = { inertia = "+15%", damping = { c_d = 0.008 } }   # the emulated truth ≠ the host's model
 
 Waveform types: sine (amplitude, frequency, phase, offset), square (same), multisine
 (amplitudes, frequencies, phases), step (amplitude, time), ramp-in (amplitude, duration, start).
-The paper's six scenarios are the built-in file ``paper_scenarios.toml`` in this format.
+``plant`` gives the emulated device (the truth) other parameters than the host's model, with the
+device file's keys, absolute or relative (``estimator/device_file.py``). The paper's six scenarios
+are the built-in file ``paper_scenarios.toml`` in this format.
 Every unknown key or bad value raises ``ScenarioError`` naming the key.
 """
 
@@ -28,6 +31,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .device_file import DeviceFileError, PlantSpec, plant_spec
 from .waveforms import KINDS, Axis, Profile3
 
 
@@ -74,6 +78,7 @@ class Scenario:
     paper: PaperRow | None = None
     notes: str = ""
     extra: dict = field(default_factory=dict)
+    plant: PlantSpec | None = None  # the truth's parameters, if not the host's (device_file.py)
 
     def with_(self, **kw: Any) -> Scenario:
         return dataclasses.replace(self, **kw)
@@ -81,7 +86,7 @@ class Scenario:
 
 _TOP = {
     "id", "name", "duration", "start", "force", "desired", "hand", "observer", "hysteresis",
-    "gravity", "dt", "plant_substeps", "edge_window", "paper", "notes",
+    "gravity", "dt", "plant_substeps", "edge_window", "paper", "notes", "plant",
 }
 _WAVE_KEYS = {
     "sine": {"amplitude", "frequency", "phase", "offset"},
@@ -170,8 +175,9 @@ def _profile(v: Any, key: str) -> Profile3:
     return Profile3(**axes)
 
 
-def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
-    """Build a Scenario from a parsed TOML table; raises ScenarioError naming the bad key."""
+def scenario_from_dict(d: dict, where: str = "scenario", base_dir: Path | None = None) -> Scenario:
+    """Build a Scenario from a parsed TOML table; raises ScenarioError naming the bad key.
+    ``base_dir``: where a ``plant.base`` device file's relative path starts (the file's folder)."""
     _table(d, where, _TOP)
     for req in ("id", "duration", "force"):
         if req not in d:
@@ -222,10 +228,15 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
         kw["paper"] = PaperRow(**{k: _num(pr.get(k), f"{w}: paper.{k}") for k in sorted(keys)})
     if "notes" in d:
         kw["notes"] = str(d["notes"])
+    if "plant" in d:
+        try:
+            kw["plant"] = plant_spec(d["plant"], w, base_dir)
+        except DeviceFileError as err:
+            raise ScenarioError(str(err)) from None
     return Scenario(**kw)
 
 
-def parse_scenarios(text: str, source: str = "<string>") -> list[Scenario]:
+def parse_scenarios(text: str, source: str = "<string>", base_dir: Path | None = None) -> list[Scenario]:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -236,7 +247,7 @@ def parse_scenarios(text: str, source: str = "<string>") -> list[Scenario]:
     entries = doc.get("scenario")
     if not isinstance(entries, list) or not entries:
         raise ScenarioError(f"{source}: no [[scenario]] tables found")
-    out = [scenario_from_dict(e, f"{source}: scenario[{i}]") for i, e in enumerate(entries)]
+    out = [scenario_from_dict(e, f"{source}: scenario[{i}]", base_dir) for i, e in enumerate(entries)]
     ids = [s.id for s in out]
     dup = {i for i in ids if ids.count(i) > 1}
     if dup:
@@ -250,7 +261,7 @@ def load_scenario_file(path: str | Path) -> list[Scenario]:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise ScenarioError(f"cannot read scenario file {p}: {err.strerror}") from err
-    return parse_scenarios(text, str(p))
+    return parse_scenarios(text, str(p), p.parent)
 
 
 def paper_scenarios() -> dict[int, Scenario]:

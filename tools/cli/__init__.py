@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "daemon": "tools.cli.daemon",
     "demo": "tools.cli.demo",
     "known-edges": "tools.report.known_edges",
+    "device": "tools.device.cli",
 }
 
 

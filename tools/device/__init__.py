@@ -1,0 +1,1 @@
+"""``haptics device``: device files (estimator/device_file.py) from the command line."""
