@@ -24,6 +24,7 @@ from driver.protocol import WIRE_BITS, decode_angles
 from estimator import mat3
 from estimator.assembly import build_step
 from estimator.control_step import Measurement
+from estimator.device_file import plant_params as apply_plant
 from estimator.hysteresis import LinearBrakeMap, calibrate
 from estimator.params import PAPER, DeviceParams
 from estimator.registry import NAMES, PAPER_OBSERVERS, make_estimator
@@ -71,6 +72,8 @@ class RunResult:
     sensing: Sensing = Sensing()
     theta_dot_hat: np.ndarray | None = None  # the rate the host used (= theta_dot when ideal)
     u_brake: np.ndarray | None = None  # brake torque magnitudes the plant received [N·m] (0: free)
+    params: DeviceParams | None = None  # the host's model
+    plant: DeviceParams | None = None  # the truth's (≠ params with a scenario's ``plant``)
 
     @property
     def realtime_factor(self) -> float:
@@ -87,30 +90,45 @@ def scenario_params(scn: Scenario, base: DeviceParams = PAPER) -> DeviceParams:
     return base if scn.gravity else base.without_gravity()
 
 
+def plant_for(scn: Scenario, host: DeviceParams) -> DeviceParams:
+    """The truth's parameters for ``scn`` run against the host model ``host``: its ``plant``
+    overrides applied (estimator/device_file.py), else the host's own."""
+    return apply_plant(host, scn.plant, f"scenario {scn.id!r}")
+
+
 @functools.lru_cache(maxsize=4)
-def identified_host_model(params: DeviceParams, n: int = 24):
+def identified_host_model(params: DeviceParams, n: int = 24, plant: DeviceParams | None = None):
     """(model, report): the host's own Preisach model and coil lag, identified (NNLS) from
-    current sweeps run on the emulated brake — never read from the simulator's parameters."""
-    return calibrate(ParticleBrake(params, hysteresis=True), params, n=n)
+    current sweeps run on the emulated brake (the ``plant``'s, default the host's own) — never read
+    from the simulator's parameters."""
+    return calibrate(ParticleBrake(plant or params, hysteresis=True), params, n=n)
 
 
-def host_brake_map(scn: Scenario, params: DeviceParams, compensated: bool, dt: float):
+def host_brake_map(scn: Scenario, params: DeviceParams, compensated: bool, dt: float,
+                   plant: DeviceParams | None = None):
     if compensated:
-        return identified_host_model(params)[0].compensator(dt)
+        return identified_host_model(params, plant=None if plant == params else plant)[0].compensator(dt)
     return LinearBrakeMap(params)
 
 
-def encoder_reading(sensing: Sensing) -> Callable[[tuple], tuple]:
+def encoder_reading(sensing: Sensing, plant_offsets: tuple = ZERO3,
+                    host_offsets: tuple = ZERO3) -> Callable[[tuple], tuple]:
     """True θ → the angles the host decodes, exactly as on the bus: the encoder node's quantiser
-    (floor, mounting offsets), its wire conversion, then the host decode (half-count corrected).
-    Above 16 bits (offline-only "noise-free" checks) the register value is decoded directly."""
-    b, (o0, o1, o2) = sensing.encoder_bits, sensing.offsets_rad
+    (floor, mounting offsets: the plant's device-file offsets plus the sensing's sub-count ones),
+    its wire conversion, then the host decode (half-count corrected) less the host's device-file
+    offsets. Above 16 bits (offline-only "noise-free" checks) the register value is decoded directly."""
+    b, sub = sensing.encoder_bits, sensing.offsets_rad
+    o0, o1, o2 = (sub[0] + plant_offsets[0], sub[1] + plant_offsets[1], sub[2] + plant_offsets[2])
+    h0, h1, h2 = host_offsets
     if b <= WIRE_BITS:
-        return lambda th: decode_angles((to_wire(quantise(th[0], b, o0), b),
-                                         to_wire(quantise(th[1], b, o1), b),
-                                         to_wire(quantise(th[2], b, o2), b)), b)
-    return lambda th: (decode_register(quantise(th[0], b, o0), b), decode_register(quantise(th[1], b, o1), b),
-                       decode_register(quantise(th[2], b, o2), b))
+        def read(th):
+            a = decode_angles((to_wire(quantise(th[0], b, o0), b), to_wire(quantise(th[1], b, o1), b),
+                               to_wire(quantise(th[2], b, o2), b)), b)
+            return a if not (h0 or h1 or h2) else (a[0] - h0, a[1] - h1, a[2] - h2)
+        return read
+    return lambda th: (decode_register(quantise(th[0], b, o0), b) - h0,
+                       decode_register(quantise(th[1], b, o1), b) - h1,
+                       decode_register(quantise(th[2], b, o2), b) - h2)
 
 
 def run_scenario(
@@ -122,24 +140,29 @@ def run_scenario(
     user_force: str = "observer",
     compensated: bool = False,
     sensing: Sensing | None = None,
+    plant_params: DeviceParams | None = None,
 ) -> RunResult:
+    """One scenario offline. ``params`` is the host's model (default: the paper's, gravity as the
+    scenario says); ``plant_params`` the truth's (default: the scenario's ``plant`` applied to it)."""
     params = params or scenario_params(scn)
+    plant_p = plant_params or plant_for(scn, params)
     sensing = sensing or Sensing()
     obs = observer or observer_for(scn, estimator, params, 24 if sensing.ideal else sensing.encoder_bits)
     dt = scn.dt
     n = int(round(scn.duration / dt))  # samples at t = 0, dt, …, duration − dt
-    plant = Plant(params, scn.start, substeps=scn.plant_substeps)
+    plant = Plant(plant_p, scn.start, substeps=scn.plant_substeps)
     hand = scn.hand
     op = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
     controlled = not scn.desired.is_zero
-    read = None if sensing.ideal else encoder_reading(sensing)
+    read = (None if sensing.ideal
+            else encoder_reading(sensing, plant_p.encoder_offsets, params.encoder_offsets))
     # a joint-state estimator (e.g. the augmented Kalman filter) estimates θ̇ itself: build_step drops
     # the velocity filter then
     step = build_step(params, obs, dt=dt, velocity=sensing.velocity_filter(dt), controlled=controlled,
-                      brake_map=host_brake_map(scn, params, compensated, dt) if controlled else None,
+                      brake_map=host_brake_map(scn, params, compensated, dt, plant_p) if controlled else None,
                       user_force=user_force)
     # the brake as the commands reach it through the brake node (boot, wire resolution)
-    brake = CommandedBrake(brake_for_scenario(scn.hysteresis, params)) if controlled else None
+    brake = CommandedBrake(brake_for_scenario(scn.hysteresis, plant_p)) if controlled else None
 
     rows: list[tuple] = []
     append = rows.append
@@ -177,4 +200,5 @@ def run_scenario(
     arr = np.array(rows, dtype=float)  # (n, len(KEYS), 3)
     out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
     return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
-                     user_force=user_force, compensated=compensated, sensing=sensing, **out)
+                     user_force=user_force, compensated=compensated, sensing=sensing, params=params,
+                     plant=plant_p, **out)

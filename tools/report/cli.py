@@ -21,6 +21,11 @@ the mean direction error no causal estimator can beat, from the samples after ea
 during which the encoder counts equal those of the world without the edge. Scenarios with
 brake hysteresis (S5, S6) get a second set of rows with the host's identified Preisach inverse
 (``"compensated": true``); the others run the host's linear brake model, as the paper.
+
+``--device FILE.toml`` is the host's model (a device file, estimator/device_file.py; default the
+paper's device). A scenario with ``plant = { ... }`` runs the truth on other parameters: its rows
+say so (``"plant_mismatch"``) and carry the same scenario's matched-model run (``"matched_model"``,
+``"loss"``; tools/report/mismatch.py); ``--markdown`` then writes the mismatch table.
 """
 
 from __future__ import annotations
@@ -33,12 +38,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from estimator.device_file import Device, DeviceFileError, load_device, mismatch
 from estimator.force_approx import output_error_pct
 from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
 from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
+from tools.report import mismatch as mm
 from tools.report.edge_bound import edge_bound
 from tools.report.rendering import rendering_gap_pct
 from tools.report.tables import format_side_by_side, format_table, markdown
@@ -61,9 +68,11 @@ def add_parser(sub) -> None:
     p.add_argument("--sensing", choices=SENSING_CHOICES, default="ideal",
                    help="ideal (true θ, θ̇), encoder_kalman (encoder counts + Kalman θ̇) or all "
                         "(both, side by side; default: ideal)")
-    p.add_argument("--encoder-bits", metavar="LIST", default="14",
+    p.add_argument("--encoder-bits", metavar="LIST", default=None,
                    help="encoder resolution(s) [bits/rev] for encoder sensing, comma-separated from "
-                        f"{','.join(map(str, ENCODER_BITS))} (default 14)")
+                        f"{','.join(map(str, ENCODER_BITS))} (default: the device's, 14)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="the host's device file (default: the paper's device; `haptics device show`)")
     p.add_argument("--json", metavar="PATH", help="write the rows as JSON (the report contract)")
     p.add_argument("--markdown", metavar="PATH[#BLOCK]",
                    help="write the results as a markdown table (for the docs): a whole file, or the "
@@ -101,14 +110,15 @@ def select_sensing(args) -> list[Sensing]:
     if kind == "ideal":
         return out
     bits = []
-    for tok in str(getattr(args, "encoder_bits", "14")).split(","):
+    given = getattr(args, "encoder_bits", None)
+    for tok in str(given if given is not None else getattr(args, "device_bits", 14)).split(","):
         try:
             b = int(tok.strip())
         except ValueError:
             b = None
-        if b not in ENCODER_BITS:
-            raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not one of "
-                                f"{', '.join(map(str, ENCODER_BITS))}")
+        if b is None or not 4 <= b <= 24:
+            raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not a resolution 4..24 bits/rev "
+                                f"(e.g. {', '.join(map(str, ENCODER_BITS))})")
         bits.append(b)
     return out + [Sensing("encoder_kalman", b) for b in dict.fromkeys(bits)]
 
@@ -149,11 +159,17 @@ def row_for(res: RunResult) -> dict:
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in METRIC_KEYS}
     row["edge_bound"] = edge_bound(res)
+    row["plant_mismatch"] = mismatch(res.params, res.plant) if res.params is not None else {}
     return row
 
 
 def run(args) -> int:
     try:
+        try:
+            device = load_device(args.device) if getattr(args, "device", None) else Device()
+        except DeviceFileError as err:
+            raise ScenarioError(str(err)) from None
+        args.device_bits = device.params.encoder_bits
         scenarios = select_scenarios(args)
         estimators = [e.strip() for e in args.estimators.split(",") if e.strip()]
         bad = [e for e in estimators if e not in ESTIMATORS]
@@ -171,18 +187,29 @@ def run(args) -> int:
         print(f"haptics report: error: {err}", file=sys.stderr)
         return 2
     runs = [(scn, comp) for scn in scenarios for comp in ((False, True) if scn.hysteresis else (False,))]
-    total = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs) * len(estimators) * len(sensings)
+    # a mismatched scenario is also run with the plant = the host's model, unless the list has it
+    twins = {scn.id: mm.matched(scn, scenarios) for scn in scenarios if mm.has_plant(scn)}
+    new_twins: list[Scenario] = []  # Scenario holds a dict: not hashable, compared by value
+    for t in twins.values():
+        if t not in scenarios and t not in new_twins:
+            new_twins.append(t)
+    extra = [(t, comp) for t in new_twins for comp in ((False, True) if t.hysteresis else (False,))]
+    samples = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs + extra)
+    total = samples * len(estimators) * len(sensings)
     bar = tqdm(total=total, unit="sample", unit_scale=True, disable=args.quiet, file=sys.stderr,
                desc="simulating")
     rows, results, sim_time = [], {}, 0.0
+    base_rows: dict = {}  # (scenario id, estimator, sensing, compensated) -> row, for the twins
+    mismatched: list[tuple] = []
     wall0 = time.perf_counter()
     ident = None
     for sen in sensings:
         tag = "" if sen.ideal else f" {sen.kind} {sen.encoder_bits} bit"
-        for scn, comp in runs:
+        for scn, comp in runs + extra:
+            twin_only = (scn, comp) in extra
             if comp and ident is None:
                 bar.set_postfix_str("identifying the host's brake model")
-                ident = identified_host_model(scenario_params(scn))[1]
+                ident = identified_host_model(scenario_params(scn, device.params))[1]
             for est in estimators:
                 bar.set_postfix_str(f"S{scn.id} {est}{' compensated' if comp else ''}{tag}")
                 done = [0]
@@ -192,14 +219,23 @@ def run(args) -> int:
                     done[0] = k
 
                 try:
-                    res = run_scenario(scn, est, progress=progress, compensated=comp, sensing=sen)
-                except WorkspaceError as err:
+                    res = run_scenario(scn, est, params=scenario_params(scn, device.params),
+                                       progress=progress, compensated=comp, sensing=sen)
+                except (WorkspaceError, DeviceFileError) as err:
                     bar.close()
                     print(f"haptics report: scenario {scn.id} ({est}{tag}) failed: {err}", file=sys.stderr)
                     return 1
-                results.setdefault((scn.id, sen), []).append(res)
-                rows.append(row_for(res))
+                row = row_for(res)
+                base_rows[(scn.id, est, sen, comp)] = row
                 sim_time += scn.duration
+                if twin_only:
+                    continue
+                results.setdefault((scn.id, sen), []).append(res)
+                rows.append(row)
+                if mm.has_plant(scn):
+                    mismatched.append((row, scn, est, sen, comp))
+    for row, scn, est, sen, comp in mismatched:  # what the mismatch costs: against the matched twin
+        mm.attach(row, base_rows[(twins[scn.id].id, est, sen, comp)])
     wall_sim = time.perf_counter() - wall0
     bar.close()
     wall = wall_sim
@@ -211,6 +247,10 @@ def run(args) -> int:
     if len(sensings) > 1:
         print("\nmean direction error [deg] and mean magnitude error [%] per sensing, and the paper's")
         print(format_side_by_side(rows, sensings))
+    if twins:
+        print("\nmodel mismatch (the truth's parameters ≠ the host's; matched: the same scenario with the "
+              "host's model as the truth)")
+        print(mm.format_text(rows))
     tail = (f"true force = hand force on the handle (profile + hand impedance); simulated "
             f"{sim_time:.1f} s in {wall:.1f} s ({sim_time / wall:.1f}× real time)")
     if [s.kind for s in sensings] == ["ideal"]:
@@ -244,7 +284,9 @@ def run(args) -> int:
         from tools.markdown import MarkdownTargetError, write
 
         try:
-            print(f"wrote {write(args.markdown, markdown(rows, sensings, getattr(args, 'argv', None)))}")
+            argv = getattr(args, "argv", None)
+            text = mm.markdown(rows, argv) if twins else markdown(rows, sensings, argv)
+            print(f"wrote {write(args.markdown, text)}")
         except MarkdownTargetError as err:
             print(f"haptics report: error: {err}", file=sys.stderr)
             return 2
