@@ -23,7 +23,20 @@
   The hot path reuses one ``can.Message``.
 * BRAKE_STATUS (:attr:`brake_status`) and TRUTH frames (simulator only: :attr:`truth`, and the
   :attr:`on_truth` callback with (force, counter)) are tracked.
+* **Another host.** A valid BRAKE_CMD frame (DLC, CRC, range) on this device's ID that this client
+  did not send (the transports deliver other senders' frames, never one's own) is counted in
+  :attr:`foreign_commands` (:attr:`foreign_counters`: the last few counters; a frame that is not a
+  valid command, e.g. bus noise, only in ``bad_frames``); BRAKE_STATUS frames with FAULT_CONFLICT
+  (and FAULT_REJECTED, a defined watchdog state and only defined fault bits: a status carries no
+  checksum), the node's own report of two command streams, in :attr:`conflict_reports` (the longest
+  run of consecutive ones, so one corrupted status is not a report). :attr:`conflict` says whether either
+  is evidence: ``FOREIGN_MIN`` valid foreign commands, or ``CONFLICT_MIN`` reports in a row. The
+  daemon refuses to start, or stops, on it (driver/daemon.py).
+* ``offsets`` (a device file's encoder offsets [rad], what each encoder reads at θ = 0) are
+  subtracted from the decoded angles; ``clock`` (default ``time.perf_counter_ns``) is the arrival
+  time of a frame, which a log replay sets to the recorded timestamps.
 * A context manager; :meth:`close` ALWAYS sends zero-current commands first (``zero_repeats``
+  of them; only a :attr:`silent` client, one that found another host in control, sends none)
   of them), keeps reading for ``linger`` s (so a TCP transport delivers them), then shuts the
   bus down if the client owns it.
 """
@@ -40,6 +53,8 @@ import can
 from driver.protocol import (
     ENC_STATUS_GLITCH,
     ENC_STATUS_REBOOT,
+    FAULT_CONFLICT,
+    FAULT_REJECTED,
     NODE_BOOT,
     BrakeCommand,
     BrakeStatus,
@@ -47,6 +62,7 @@ from driver.protocol import (
     NodeIds,
     counter_is_fresh,
     decode_angles,
+    decode_brake_cmd,
     decode_brake_status,
     decode_encoder,
     decode_heartbeat,
@@ -60,6 +76,9 @@ log = logging.getLogger("driver.client")
 NODES = ("encoder", "brake")
 #: heartbeats in a row that must name the same incompatible firmware before an identified node is refused
 FW_CONFIRM = 3
+#: valid BRAKE_CMD frames from another sender, or node conflict reports in a row, that count as evidence
+#: of another host (one stray frame, a fuzzer's or a corrupted one, is not)
+FOREIGN_MIN, CONFLICT_MIN = 3, 2
 #: sample periods after which the 8-bit counter may have lapped (half its range: the freshness window)
 _LAP_PERIODS = 128
 _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}
@@ -71,6 +90,10 @@ class NodeMissingError(TimeoutError):
 
 class FirmwareError(RuntimeError):
     """A node runs a firmware version the host does not support."""
+
+
+class CommandConflictError(RuntimeError):
+    """Another host commands this device (its BRAKE_CMD frames, or the node's conflict report)."""
 
 
 @dataclass
@@ -100,10 +123,16 @@ class DeviceClient:
 
     def __init__(self, bus: can.BusABC, ids: NodeIds | None = None, *, encoder_bits: int = 14,
                  firmware: Iterable[int] = (0, 1, 0), zero_repeats: int = 3, owns_bus: bool = False,
-                 period: float = 1e-3, linger: float = 0.05) -> None:
+                 period: float = 1e-3, linger: float = 0.05, offsets: Vec3 = ZERO3,
+                 clock: Callable[[], int] | None = None) -> None:
         if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 1 <= encoder_bits <= 16:
             raise ValueError(f"encoder resolution must be 1..16 bits/rev (the wire's), got {encoder_bits!r}")
         self.encoder_bits = encoder_bits
+        if len(offsets) != 3:
+            raise ValueError(f"encoder offsets: expected 3 angles [rad], got {offsets!r}")
+        self.offsets: Vec3 = (float(offsets[0]), float(offsets[1]), float(offsets[2]))
+        self._offset = any(self.offsets)
+        self._clock = clock  # None: time.perf_counter_ns, looked up per frame
         self.bus = bus
         self.ids = ids = ids or NodeIds()
         self.firmware = tuple(int(v) for v in firmware)
@@ -137,10 +166,16 @@ class DeviceClient:
         self.frames_rx = self.encoder_frames = self.stale_frames = self.bad_frames = 0
         self.truth_frames = self.reboots = self.resyncs = self.superseded = self.glitches = 0
         self.commands_sent = self.bad_commands = self.send_errors = 0
+        self.foreign_commands = self.conflict_reports = 0
+        self._conflict_run = 0  # consecutive BRAKE_STATUS frames with FAULT_CONFLICT
+        self.foreign_counters: list[int] = []  # the last few counters of another sender's BRAKE_CMD
+        #: True: close() sends nothing (the device is another host's; this client never commanded it)
+        self.silent = False
         # hot path: one reusable message, the IDs as locals
         self._cmd = can.Message(arbitration_id=ids.brake_cmd, is_extended_id=False, data=bytearray(8))
         self._cmd_counter = 0
         self._enc_id, self._truth_id, self._status_id = ids.encoder, ids.truth, ids.brake_status
+        self._cmd_id = ids.brake_cmd
         self._hb = {ids.heartbeat_encoder: self.nodes["encoder"], ids.heartbeat_brake: self.nodes["brake"]}
         self._send_error_logged = False
         self.closed = False
@@ -162,12 +197,46 @@ class DeviceClient:
                 if self.on_truth is not None:
                     self.on_truth(force, counter)
             elif aid == self._status_id:
-                self.brake_status = decode_brake_status(msg.data)
+                self.brake_status = st = decode_brake_status(msg.data)
+                # a status has no checksum: only a well-formed one (a defined watchdog state, defined
+                # fault bits) that also says frames were rejected counts as a conflict report
+                report = (st.watchdog <= 2 and st.faults < 16 and st.faults & FAULT_CONFLICT
+                          and st.faults & FAULT_REJECTED)
+                self._conflict_run = self._conflict_run + 1 if report else 0
+                self.conflict_reports = max(self.conflict_reports, self._conflict_run)
+            elif aid == self._cmd_id:
+                self._foreign(msg.data)
             elif aid in self._hb:
                 self._heartbeat(self._hb[aid], msg.data)
         except FrameError:
             self.bad_frames += 1
         return False
+
+    def _foreign(self, data: bytearray) -> None:
+        """A BRAKE_CMD frame this client did not send: another host commands this device (if it is a
+        valid command; FrameError else, counted as a bad frame)."""
+        cmd = decode_brake_cmd(bytes(data))
+        self.foreign_commands += 1
+        self.foreign_counters = [*self.foreign_counters[-7:], cmd.counter]
+
+    @property
+    def conflict(self) -> bool:
+        """Evidence that another host commands this device (module docstring)."""
+        return self.foreign_commands >= FOREIGN_MIN or self.conflict_reports >= CONFLICT_MIN
+
+    def describe_conflict(self) -> str:
+        """One line on the other sender (for the daemon's refusal or stop)."""
+        ids = self.ids
+        parts = []
+        if self.foreign_commands:
+            ctr = ", ".join(map(str, self.foreign_counters)) or "none readable"
+            parts.append(f"{self.foreign_commands} BRAKE_CMD frame(s) on ID 0x{ids.brake_cmd:03X} that this "
+                         f"host did not send (their counters: {ctr})")
+        if self.conflict_reports:
+            parts.append(f"the brake node reports a command conflict in {self.conflict_reports} BRAKE_STATUS "
+                         f"frames in a row (0x{ids.brake_status:03X}, FAULT_CONFLICT)")
+        return (f"another host is commanding the device at node base 0x{ids.base:03X}: "
+                + "; ".join(parts or ["no evidence"]))
 
     def _encoder(self, data: bytearray) -> bool:
         try:
@@ -178,7 +247,7 @@ class DeviceClient:
         self.encoder_frames += 1
         booting = bool(status & ENC_STATUS_REBOOT)
         last = self.counter
-        now = time.perf_counter_ns()
+        now = time.perf_counter_ns() if self._clock is None else self._clock()
         if last is None or self._resync or (booting and not self._booting):
             # first sample, after a long gap (the 8-bit counter may have lapped) or a node restart:
             # the counter cannot tell how far the device went on, the clock can
@@ -214,7 +283,11 @@ class DeviceClient:
         if status & ENC_STATUS_GLITCH and last is not None:
             self.glitches += 1  # the node flags this reading as bad: hold the last good angles
         else:
-            self.theta = decode_angles(counts, self.encoder_bits)
+            th = decode_angles(counts, self.encoder_bits)
+            if self._offset:
+                o = self.offsets
+                th = (th[0] - o[0], th[1] - o[1], th[2] - o[2])
+            self.theta = th
         self.counter = counter
         self.status = status
         self.delta = delta
@@ -395,6 +468,8 @@ class DeviceClient:
             return
         self.closed = True
         try:
+            if self.silent:  # another host's device: a zero command now would disturb its control
+                return
             self.zero_brakes(self.zero_repeats)
             end = time.monotonic() + self.linger
             while (left := end - time.monotonic()) > 0:
@@ -417,4 +492,5 @@ class DeviceClient:
                 "truth_frames": self.truth_frames, "reboots": self.reboots, "resyncs": self.resyncs,
                 "superseded": self.superseded, "glitches": self.glitches,
                 "commands_sent": self.commands_sent, "bad_commands": self.bad_commands,
-                "send_errors": self.send_errors}
+                "send_errors": self.send_errors, "foreign_commands": self.foreign_commands,
+                "conflict_reports": self.conflict_reports}

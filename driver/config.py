@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from estimator.device_file import Device, DeviceFileError, load_device
 from estimator.force_approx import NORMAL_WEIGHT
 from estimator.params import PAPER, DeviceParams
 from estimator.registry import JOINT_STATE, NAMES, default_gain, make_estimator, spec
@@ -56,11 +57,13 @@ class DaemonConfig:
     firmware: tuple[int, int, int] = (0, 1, 0)  # minimum; the major version must match
     heartbeat_timeout: float = 2.0  # [s]
     gravity: bool | None = None  # None: the scenario's (profile scene), else the paper's (off)
+    device: Device | None = None  # the device file (estimator/device_file.py); None: the paper's
     # [loop]
     dt: float = 1e-3  # [s], the device's sample period
     stale_limit: float = 0.010  # [s] without a fresh encoder sample -> brakes zero
     frame_timeout: float = 0.002  # [s] after the last frame before the timer fallback fires
     spin: float = 0.0003  # [s] before the next frame is due, poll instead of blocking (0: block)
+    listen: float = 0.1  # [s] to watch for another host's commands before sending the first one
     budget: float | None = None  # [s] compute time that counts as an overrun (None: dt)
     status_every: float = 2.0  # [s], 0: no status lines
     rt_priority: int = 0  # SCHED_FIFO priority, 0: off
@@ -99,7 +102,8 @@ class DaemonConfig:
         scn = self.scenario
         gravity = self.gravity if self.gravity is not None else (scn.gravity if scn is not None else False)
         bits = self.encoder_bits
-        base = PAPER if PAPER.encoder_bits == bits else replace(PAPER, encoder_bits=bits)
+        dev = PAPER if self.device is None else self.device.params
+        base = dev if dev.encoder_bits == bits else replace(dev, encoder_bits=bits)
         return base if gravity else base.without_gravity()
 
     def gain(self) -> float:
@@ -170,6 +174,15 @@ def _telemetry_path(v: Any, key: str) -> str:
     return v
 
 
+def _device_file(v: Any, key: str) -> Device:
+    if not isinstance(v, str):
+        raise _fail(key, "a device file's path (string)", v)
+    try:
+        return load_device(v)
+    except DeviceFileError as err:
+        raise ConfigError(f"config key '{key}': {err}") from None
+
+
 def _positive(v: Any, key: str) -> float:
     return _number(v, key, positive=True)
 
@@ -197,12 +210,14 @@ KEYS: tuple[Key, ...] = (
     Key("device", "firmware", "firmware", _firmware),
     Key("device", "heartbeat_timeout", "heartbeat_timeout", _positive),
     Key("device", "gravity", "gravity", lambda v, k: _bool(v, k)),
+    Key("device", "file", "device", _device_file),
     Key("loop", "dt", "dt", _positive),
     Key("loop", "stale_limit", "stale_limit", _positive),
     Key("loop", "frame_timeout", "frame_timeout", _positive),
     Key("loop", "budget", "budget", _positive),
     Key("loop", "status_every", "status_every", _nonneg),
     Key("loop", "spin", "spin", _nonneg),
+    Key("loop", "listen", "listen", _nonneg),
     Key("loop", "rt_priority", "rt_priority", lambda v, k: _integer(v, k, 0, 99, " (0: off)")),
     Key("loop", "cpu", "cpu", lambda v, k: _integer(v, k, 0, 4095, " (a CPU number)")),
     Key("velocity", "filter", "velocity_filter", lambda v, k: _choice(v, k, FILTERS)),
@@ -291,8 +306,9 @@ def _scene(sec: dict) -> dict:
 
 
 # ---------------------------------------------------------------------- parsing
-def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
-    """Validate a parsed TOML document; raises :class:`ConfigError` naming the first bad key."""
+def parse_config(doc: dict, source: str = "<dict>", device: str | None = None) -> DaemonConfig:
+    """Validate a parsed TOML document; raises :class:`ConfigError` naming the first bad key.
+    ``device`` (``--device``) replaces the document's ``device.file``."""
     if not isinstance(doc, dict):
         raise ConfigError(f"{source}: expected a TOML document (tables), got {type(doc).__name__}")
     bad = sorted(set(doc) - set(_SECTIONS))
@@ -305,6 +321,15 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
         sec = secs[key.section]
         if key.name in sec:
             kw[key.field] = key.parse(sec[key.name], f"{key.section}.{key.name}")
+    if device is not None:
+        kw["device"] = _device_file(device, "--device")
+    if "device" in kw:  # the device file says where the device is and how it senses, unless told here
+        for name in ("node_base", "encoder_bits"):
+            dev = kw["device"].node_base if name == "node_base" else kw["device"].params.encoder_bits
+            if name in kw and kw[name] != dev:
+                raise ConfigError(f"config key 'device.{name}' = {kw[name]!r} disagrees with the device file "
+                                  f"{kw['device'].source} ({dev!r}): set it in one place")
+            kw[name] = dev
     # checks across keys
     dt = kw.get("dt", DaemonConfig.dt)
     if kw.get("stale_limit", DaemonConfig.stale_limit) < dt:
@@ -320,21 +345,22 @@ def parse_config(doc: dict, source: str = "<dict>") -> DaemonConfig:
     return DaemonConfig(**kw)
 
 
-def parse_toml(text: str, source: str = "<string>") -> DaemonConfig:
+def parse_toml(text: str, source: str = "<string>", device: str | None = None) -> DaemonConfig:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
-    return parse_config(doc, source)
+    return parse_config(doc, source, device)
 
 
-def load_config(path: str | Path) -> DaemonConfig:
+def load_config(path: str | Path, device: str | None = None) -> DaemonConfig:
+    """The config file at ``path``; ``device`` (``--device``) replaces its ``device.file``."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"cannot read config file {p}: {err.strerror}") from None
-    return parse_toml(text, str(p))
+    return parse_toml(text, str(p), device)
 
 
 # ---------------------------------------------------------------------- loaders

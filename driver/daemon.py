@@ -13,6 +13,14 @@ loop runs from the first ENCODER frame on; the brake node must have been heard w
 ``heartbeat_timeout`` too, else :class:`~driver.client.NodeMissingError` names it (a lockstep
 emulator's brake node only speaks once the device runs, hence after, not before, the first frame).
 
+**One controller per device.** Before its first command the daemon watches the bus for
+``loop.listen`` s: valid BRAKE_CMD frames for its node base that it did not send (the transports
+deliver other senders' frames, never its own) or BRAKE_STATUS frames with FAULT_CONFLICT (the
+node's report of two command streams; ``DeviceClient.conflict`` says how many count), and it
+refuses to start, having sent nothing (not even zero
+currents: the other host is in control). Seen later, while it runs, either stops it with the
+brakes at zero. Both raise :class:`~driver.client.CommandConflictError` naming the other sender.
+
 **Timer fallback / safety.** The loop waits at most ``frame_timeout`` after the last frame, then
 ticks once per period on its own. No fresh encoder sample for longer than ``stale_limit`` → the
 brakes are commanded to zero (every tick, so the nodes do not trip their watchdog), the status
@@ -48,7 +56,7 @@ import can
 import numpy as np
 
 from driver.bus import rt
-from driver.client import DeviceClient, NodeMissingError
+from driver.client import CommandConflictError, DeviceClient, NodeMissingError
 from driver.config import DaemonConfig, load_config, make_observer, make_scene, make_velocity, parse_config
 from driver.protocol import ENC_STATUS_GLITCH, ENC_STATUS_REBOOT, NodeIds
 from driver.telemetry import (
@@ -118,7 +126,8 @@ class Daemon:
         self.cfg = cfg
         self.bus = bus
         self.client = DeviceClient(bus, NodeIds(cfg.node_base), encoder_bits=cfg.encoder_bits,
-                                   firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt)
+                                   firmware=cfg.firmware, owns_bus=owns_bus, period=cfg.dt,
+                                   offsets=cfg.params().encoder_offsets)
         self.client.spin = cfg.spin
         self.step = build_step(cfg, velocity)
         scn = cfg.scenario
@@ -204,6 +213,7 @@ class Daemon:
                 started.append(r)
             self.mode = Mode.WAITING
             self.client.wait_for_nodes(cfg.heartbeat_timeout, nodes=("encoder",))
+            self._listen()
             self.rt_state = rt.apply(cfg.rt_priority or None, cfg.cpu)
             for w in self.rt_state.warnings:
                 self.say(f"daemon: warning: {w}")
@@ -239,9 +249,17 @@ class Daemon:
         budget_half = timing.budget_ns // 2
         stop, idle, read = self._stop, rt.idle_collect, self._read
         self.mode = Mode.RUNNING
+        # a sample that came in while the daemon listened is the first one to answer (in lockstep the
+        # device waits for it); its compute time starts now, not at its arrival
+        pending = client.counter is not None
+        if pending:
+            client.arrival_ns = pc()
         while not stop.is_set():
-            if read():
+            if pending or read():
+                pending = False
                 c = self._write(*self._update())
+                if client.conflict:
+                    raise CommandConflictError(client.describe_conflict() + ": stopped, brakes at zero")
                 if n_cycles is not None and self.cycles >= n_cycles:
                     break
                 if c < budget_half:
@@ -252,6 +270,20 @@ class Daemon:
                 client.raise_missing(("brake",), cfg.heartbeat_timeout)
             if end is not None and pc() >= end:
                 break
+
+    def _listen(self) -> None:
+        """Watch the bus before the first command; another host commanding the device: refuse."""
+        client, listen = self.client, self.cfg.listen
+        end = time.monotonic() + listen
+        while not client.conflict and not self._stop.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            client.poll(min(left, 0.01))
+        if client.conflict:
+            client.silent = True  # not even zero currents: that would disturb the host in control
+            raise CommandConflictError(f"{client.describe_conflict()}: refusing to start (listened "
+                                       f"{listen:g} s; this daemon sent nothing)")
 
     def _read(self) -> bool:
         """Wait for the next encoder frame until the timer fallback is due (True: a fresh sample)."""

@@ -23,14 +23,26 @@ be accepted once — acceptable, it carries a valid checksum and is superseded a
 
 Setpoints above the node's ``brake_max_current`` (but within the wire range) are accepted and
 clipped by the coil driver, with FAULT_OVERCURRENT set in BRAKE_STATUS while it lasts.
+
+**Command conflict** (two hosts sending): CAN frames carry no sender, but two command streams
+interleave their counters: accepted and stale frames alternate. With at least ``CONFLICT_STALE``
+stale/duplicate rejections that come right after an accepted command within the last
+``CONFLICT_WINDOW`` samples, BRAKE_STATUS carries FAULT_CONFLICT (the rejections also climb in the
+heartbeat). A single host's rare duplicate (a bus fault) stays below it, and so does a burst of
+old frames released at once by a delaying link (they follow each other, not accepted ones).
+
+``accept_stale`` and ``ignore_crc`` break the protocol on purpose (firmware_sim/faults.py
+``[firmware]``), for the conformance kit (tools/conformance) to catch.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Protocol
 
 from driver.protocol import (
     CURRENT_LSB,
+    FAULT_CONFLICT,
     FAULT_OVERCURRENT,
     FAULT_REJECTED,
     FAULT_WATCHDOG,
@@ -45,6 +57,7 @@ from driver.protocol import (
     Heartbeat,
     NodeIds,
     counter_is_fresh,
+    crc8_j1850,
     decode_brake_cmd,
     encode_brake_status,
     encode_heartbeat,
@@ -56,6 +69,9 @@ from .encoder_node import FW_VERSION, Frame
 
 #: rejection reasons, in the order they are checked
 REASONS = ("dlc", "checksum", "range", "stale")
+#: stale/duplicate rejections right after an accepted command, within this many samples, that the
+#: node reports as a command conflict
+CONFLICT_WINDOW, CONFLICT_STALE = 100, 10
 
 
 class BrakeModel(Protocol):
@@ -89,7 +105,8 @@ class LinearBrake:
 class BrakeNode:
     def __init__(self, ids: NodeIds | None = None, params: DeviceParams = PAPER,
                  brake: BrakeModel | None = None, watchdog_samples: int = 5, boot_samples: int = 10,
-                 status_every: int = 10, hb_every: int = 100, fw: tuple[int, int, int] = FW_VERSION) -> None:
+                 status_every: int = 10, hb_every: int = 100, fw: tuple[int, int, int] = FW_VERSION,
+                 accept_stale: bool = False, ignore_crc: bool = False) -> None:
         w = watchdog_samples
         if isinstance(w, bool) or not isinstance(w, int) or w < 1:
             raise ValueError(f"watchdog must be ≥ 1 sample, got {watchdog_samples!r}")
@@ -103,6 +120,8 @@ class BrakeNode:
         self.status_every = int(status_every)
         self.hb_every = int(hb_every)
         self.fw = fw
+        self.accept_stale = bool(accept_stale)  # a firmware fault (the protocol says: reject)
+        self.ignore_crc = bool(ignore_crc)  # a firmware fault too
         self.rejected = dict.fromkeys(REASONS, 0)
         self.accepted = 0
         self.ignored = 0
@@ -124,6 +143,8 @@ class BrakeNode:
         self.watchdog = WATCHDOG_WAITING
         self.rejected_total = 0  # since boot (the heartbeat's count)
         self._rejected_since_status = False
+        self._stale_at: deque[int] = deque(maxlen=CONFLICT_STALE)  # samples of the latest such rejections
+        self._last_verdict_ok = False  # was the last frame on the BRAKE_CMD ID accepted?
         self._announce = True
         self.reboots += 1
 
@@ -147,21 +168,37 @@ class BrakeNode:
             reason = "dlc"
         else:
             try:
-                cmd = decode_brake_cmd(bytes(data))
+                cmd = decode_brake_cmd(self._crc_fixed(bytes(data)) if self.ignore_crc else bytes(data))
             except FrameError as err:
                 reason = err.reason
             else:
-                if counter_is_fresh(self.last_counter, cmd.counter):
+                if self.accept_stale or counter_is_fresh(self.last_counter, cmd.counter):
+                    self._last_verdict_ok = True
                     self.setpoint = cmd.currents
                     self.last_counter = cmd.counter
                     self.last_valid = self.n
                     self.accepted += 1
                     return "ok"
                 reason = "stale"
+                if self._last_verdict_ok:  # accepted, stale, ...: the signature of two streams
+                    self._stale_at.append(self.n)
+        self._last_verdict_ok = False
         self.rejected[reason] += 1
         self.rejected_total += 1
         self._rejected_since_status = True
         return reason
+
+    @staticmethod
+    def _crc_fixed(data: bytes) -> bytes:
+        """The frame as if its checksum were right (the ``ignore_crc`` firmware fault)."""
+        return data[:7] + bytes((crc8_j1850(data[:7]),)) if len(data) == 8 else data
+
+    @property
+    def conflict(self) -> bool:
+        """Two command streams, by their counters (module docstring)."""
+        st, n = self._stale_at, self.n
+        return (len(st) == CONFLICT_STALE and n - st[0] < CONFLICT_WINDOW
+                and self.last_valid is not None and n - self.last_valid < CONFLICT_WINDOW)
 
     # ------------------------------------------------------------------ one sample
     def tick(self, dt: float) -> tuple[Vec3, Vec3, list[Frame]]:
@@ -209,6 +246,8 @@ class BrakeNode:
             f |= FAULT_REJECTED
         if not self.latched and self.watchdog == WATCHDOG_OK and max(self.setpoint) > self.max_current:
             f |= FAULT_OVERCURRENT
+        if self.conflict:
+            f |= FAULT_CONFLICT
         # "measured" current: the model's coil current if it has one (coil lag), else the driven one
         measured = getattr(self.brake, "coil_current", self.currents)
         return BrakeStatus(measured, f, self.watchdog)

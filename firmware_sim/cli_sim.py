@@ -8,7 +8,9 @@ Examples::
     haptics sim --slcan --lockstep                  # prints the pty; the host opens it with
                                                     #   --interface slcan --channel /dev/pts/N
     haptics sim --faults faults.toml --duration 10  # fault injection (firmware_sim/faults.py)
+    haptics sim --device my_device.toml             # your device's parameters as the truth
 
+SIGUSR1 power-cycles both nodes at the next sample (a reboot, e.g. for ``haptics conformance``).
 Prints a one-line status every ``--status-every`` seconds and exits cleanly on SIGINT/SIGTERM
 (exit 0), or with 1 if the device faulted (plant left the workspace) or the loop crashed, 2 for bad
 arguments or a bus that cannot be opened.
@@ -24,6 +26,7 @@ import threading
 import time
 
 from driver.bus.rt import set_timer_slack
+from estimator.device_file import Device, DeviceFileError, load_device
 from estimator.scenario import ScenarioError, load_scenario_file
 
 from .clock import RealTimeClock
@@ -57,6 +60,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario-file", metavar="FILE.toml",
                    help="take the scenario from this file instead of the paper's scenarios")
     p.add_argument("--truth", action="store_true", help="send the TRUTH debug frame (true user force)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="the emulated device's parameters (a device file; default: the paper's device); "
+                   "a scenario's plant = {...} applies on top of it. Its node base and encoder resolution "
+                   "are the defaults of --node-base and --encoder-bits")
     p.add_argument("--faults", metavar="FILE.toml",
                    help="fault injection config (see firmware_sim/faults.py)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of device time")
@@ -104,10 +111,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         scn = _scenario(args)
         faults = load_faults(args.faults) if args.faults else None
-    except (ScenarioError, FaultConfigError, ValueError) as err:
+        device = load_device(args.device) if args.device else Device()
+    except (ScenarioError, FaultConfigError, DeviceFileError, ValueError) as err:
         print(f"haptics sim: {err}", file=sys.stderr)
         return 2
-    bits = args.encoder_bits
+    if args.node_base is None:
+        args.node_base = device.node_base
+    params = device.params if scn.gravity else device.params.without_gravity()
+    bits = args.encoder_bits if args.encoder_bits is not None else params.encoder_bits
     offsets = staggered_offsets(bits or 14) if args.stagger else (0.0, 0.0, 0.0)
     try:
         if args.slcan:
@@ -121,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         clock = "lockstep" if args.lockstep else RealTimeClock(scn.dt, lead=args.lead, spin=args.spin)
-        emu = Emulator(bus, scn, ids=node_ids(args), clock=clock,
+        emu = Emulator(bus, scn, params=params, ids=node_ids(args), clock=clock,
                        lockstep_timeout=args.lockstep_timeout, truth_frames=args.truth, faults=faults,
                        watchdog=args.watchdog, encoder_bits=bits, encoder_offsets=offsets,
                        record=int(60 / scn.dt))  # keep the last minute of truth, not hours of it
@@ -141,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, lambda signum, frame: emu.request_reboot("both"))
     set_timer_slack(1)  # sleeps overshoot by ~50 µs otherwise (docs/realtime.md); silent if refused
     gc.collect()
     gc.freeze()  # the setup heap is never scanned again

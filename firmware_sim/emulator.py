@@ -37,6 +37,7 @@ import numpy as np
 
 from driver.bus.rt import idle_collect
 from driver.protocol import NodeIds, Truth, encode_truth
+from estimator.device_file import plant_params
 from estimator.kinematics import WorkspaceError
 from estimator.mat3 import Vec3
 from estimator.params import PAPER, DeviceParams
@@ -116,7 +117,8 @@ class Emulator:
         self.scenario = scn = resolve_scenario(scenario)
         if params is None:
             params = PAPER if scn.gravity else PAPER.without_gravity()
-        self.params = params
+        # ``params`` is the device (a device file's); the scenario's ``plant`` makes the truth differ
+        self.params = params = plant_params(params, scn.plant, f"scenario {scn.id!r}")
         self.dt = dt = scn.dt
         self.ids = ids or NodeIds()
         self.clock: Clock = make_clock(clock, dt, lockstep_timeout) if isinstance(clock, str) else clock
@@ -124,14 +126,22 @@ class Emulator:
         w = int(round(watchdog / dt))
         if not w >= 1:
             raise ValueError(f"watchdog period {watchdog!r} s is shorter than one sample ({dt} s)")
+        fw = (faults or FaultConfig()).firmware  # a non-conforming firmware, on purpose
+        w = fw.watchdog_samples or w
         self.plant = Plant(params, scn.start, substeps=scn.plant_substeps)
         hand = scn.hand
         self.operator = Operator(scn.force, hand.stiffness, hand.damping, hand.rest or scn.start)
         bits = params.encoder_bits if encoder_bits is None else encoder_bits
-        self.encoder = EncoderNode(self.ids, bits, tuple(encoder_offsets), boot_samples)
+        # the mounting offsets: the device's (its file's, which the host subtracts) + the sub-count ones
+        if len(encoder_offsets) != 3:
+            raise ValueError(f"encoder offsets: expected 3 angles [rad], got {encoder_offsets!r}")
+        offs = tuple(float(o) + p for o, p in zip(encoder_offsets, params.encoder_offsets, strict=True))
+        self.encoder = EncoderNode(self.ids, bits, offs, boot_samples, hb_every=fw.heartbeat_every)
         if brake is None:
             brake = default_brake(scn, params)
-        self.brake = BrakeNode(self.ids, params, brake, watchdog_samples=w, boot_samples=boot_samples)
+        self.brake = BrakeNode(self.ids, params, brake, watchdog_samples=w, boot_samples=boot_samples,
+                               hb_every=fw.heartbeat_every, accept_stale=fw.accept_stale,
+                               ignore_crc=fw.ignore_crc)
         self.faults = FaultInjector(faults)
         self.truth_frames = bool(truth_frames)
         maxlen = None if record is True else (0 if record is False else int(record))
@@ -145,6 +155,7 @@ class Emulator:
         self._wall0 = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._reboots: deque[str] = deque()  # reboots asked for from another thread (request_reboot)
 
     # ------------------------------------------------------------------ public driving API
     @property
@@ -179,6 +190,13 @@ class Emulator:
         self._thread = threading.Thread(target=self._run, args=(n,), name="emulator", daemon=True)
         self._thread.start()
         return self
+
+    def request_reboot(self, node: str = "both") -> None:
+        """Power-cycle ``node`` ("encoder", "brake" or "both") at the next sample. Thread- and
+        signal-safe: the sample's own thread does it (``haptics sim`` on SIGUSR1, the conformance kit)."""
+        if node not in ("encoder", "brake", "both"):
+            raise ValueError(f"node must be encoder, brake or both, got {node!r}")
+        self._reboots.append(node)
 
     def stop(self, timeout: float = 2.0) -> None:
         self._stop.set()
@@ -253,6 +271,12 @@ class Emulator:
         for node in self.faults.reboots_due(k * dt, dt):
             log.warning("fault injection: %s node reboots at t = %.3f s", node, k * dt)
             (self.encoder if node == "encoder" else self.brake).reboot()
+        while self._reboots:
+            node = self._reboots.popleft()
+            log.warning("%s node%s reboot%s at t = %.3f s (requested)", node, "s" if node == "both" else "",
+                        "" if node == "both" else "s", k * dt)
+            for n in (("encoder", "brake") if node == "both" else (node,)):
+                (self.encoder if n == "encoder" else self.brake).reboot()
         cur, u, brake_frames = self.brake.tick(dt)
         if self.error is None:
             plant, op = self.plant, self.operator

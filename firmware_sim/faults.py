@@ -20,6 +20,11 @@ read the same keys from TOML or a CLI dict)::
     rate = 0.001                 # probability per encoder sample
     counts = 64                  # jump size in encoder counts (random sign, one random joint)
     flagged = true               # set ENC_STATUS_GLITCH on the glitched sample
+    [firmware]                   # a non-conforming firmware, for the conformance kit to catch
+    heartbeat_every = 100        # samples between periodic heartbeats (the protocol's: 100)
+    watchdog_samples = 5         # the brake node's watchdog [samples] (the protocol's: 5; --watchdog)
+    accept_stale = false         # accept BRAKE_CMD counters that are not ahead of the last one
+    ignore_crc = false           # accept BRAKE_CMD frames with a wrong checksum
 
 Each purpose has its own RNG stream derived from ``seed``, so enabling one fault does not change the
 random choices of another.
@@ -70,17 +75,32 @@ class GlitchFaults:
 
 
 @dataclass(frozen=True)
+class FirmwareFaults:
+    """Rules of docs/protocol.md the emulated nodes break on purpose (tools/conformance must catch it)."""
+
+    heartbeat_every: int = 100  # [samples]
+    watchdog_samples: int | None = None  # None: the emulator's watchdog (5 ms)
+    accept_stale: bool = False
+    ignore_crc: bool = False
+
+    @property
+    def active(self) -> bool:
+        return self != FirmwareFaults()
+
+
+@dataclass(frozen=True)
 class FaultConfig:
     seed: int = 0
     tx: LinkFaults = LinkFaults()
     rx: LinkFaults = LinkFaults()
     reboot: RebootFaults = RebootFaults()
     glitch: GlitchFaults = GlitchFaults()
+    firmware: FirmwareFaults = FirmwareFaults()
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FaultConfig:
         """Build from a parsed TOML table; unknown keys and bad values raise FaultConfigError."""
-        _keys(d, "faults", {"seed", "tx", "rx", "reboot", "glitch"})
+        _keys(d, "faults", {"seed", "tx", "rx", "reboot", "glitch", "firmware"})
         seed = d.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise FaultConfigError(f"key 'seed': expected an integer, got {seed!r}")
@@ -113,6 +133,22 @@ class FaultConfig:
             if not isinstance(flagged, bool):
                 raise FaultConfigError(f"key 'glitch.flagged': expected true or false, got {flagged!r}")
             kw["glitch"] = GlitchFaults(_prob(t.get("rate", 0.0), "glitch.rate"), n, flagged)
+        if "firmware" in d:
+            t = _keys(d["firmware"], "firmware", {f.name for f in dataclasses.fields(FirmwareFaults)})
+            fw: dict[str, Any] = {}
+            for k in ("heartbeat_every", "watchdog_samples"):
+                if k in t:
+                    n = t[k]
+                    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                        raise FaultConfigError(f"key 'firmware.{k}': expected an integer ≥ 1 [samples], "
+                                               f"got {n!r}")
+                    fw[k] = n
+            for k in ("accept_stale", "ignore_crc"):
+                if k in t:
+                    if not isinstance(t[k], bool):
+                        raise FaultConfigError(f"key 'firmware.{k}': expected true or false, got {t[k]!r}")
+                    fw[k] = t[k]
+            kw["firmware"] = FirmwareFaults(**fw)
         return cls(**kw)
 
 

@@ -18,6 +18,7 @@ from .codec import (
     ENC_STATUS_GLITCH,
     ENC_STATUS_OK,
     ENC_STATUS_REBOOT,
+    FAULT_CONFLICT,
     FAULT_OVERCURRENT,
     FAULT_REJECTED,
     FAULT_WATCHDOG,
@@ -62,7 +63,8 @@ DBC_PATH: Path = Path(__file__).with_name("passive_haptics.dbc")
 __all__ = [
     "DBC_PATH", "CURRENT_CMD_MAX", "CURRENT_LSB", "DLC_BRAKE_CMD", "DLC_BRAKE_STATUS", "DLC_ENCODER",
     "DLC_HEARTBEAT", "DLC_TRUTH", "ENC_STATUS_GLITCH", "ENC_STATUS_OK", "ENC_STATUS_REBOOT",
-    "FAULT_OVERCURRENT", "FAULT_REJECTED", "FAULT_WATCHDOG", "FORCE_LSB", "NODE_BOOT", "NODE_FAULT",
+    "FAULT_CONFLICT", "FAULT_OVERCURRENT", "FAULT_REJECTED", "FAULT_WATCHDOG", "FORCE_LSB", "NODE_BOOT",
+    "NODE_FAULT",
     "NODE_OPERATIONAL", "RAD_PER_COUNT", "WATCHDOG_EXPIRED", "WATCHDOG_OK", "WATCHDOG_WAITING",
     "WIRE_BITS", "WIRE_COUNTS_PER_REV", "BrakeCommand", "BrakeStatus", "EncoderSample", "FrameError",
     "Heartbeat", "NodeIds", "Truth", "counter_is_fresh", "counts_to_rad", "crc8_j1850", "decode_angles",

@@ -130,6 +130,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         __doc__)
     p.add_argument("--config", metavar="FILE.toml",
                    help="daemon configuration (see driver/example_daemon.toml; default: all defaults)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="the device file: the host's model, encoder offsets, node base and resolution "
+                   "(docs/devices.md; replaces the config's device.file; default: the paper's device)")
     p.add_argument("--telemetry", metavar="PATH", help="write telemetry to PATH (.npz or .csv)")
     p.add_argument("--log-can", metavar="FILE", help="record the bus traffic (.asc, .blf, .log, .csv)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
@@ -144,9 +147,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from driver.config import DaemonConfig, load_config
+    from driver.config import load_config, parse_config
 
-    cfg = load_config(args.config) if args.config else DaemonConfig()
+    device = getattr(args, "device", None)
+    cfg = load_config(args.config, device) if args.config else parse_config({}, "<defaults>", device)
     over = {}
     if args.rt_priority is not None:
         over["rt_priority"] = args.rt_priority
@@ -161,7 +165,7 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from driver.bus.transport import BusOpenError, bus_config, open_bus
-    from driver.client import FirmwareError, NodeMissingError
+    from driver.client import CommandConflictError, FirmwareError, NodeMissingError
     from driver.config import ConfigError
     from driver.daemon import Daemon
 
@@ -213,12 +217,13 @@ def run(args: argparse.Namespace) -> int:
     scene = cfg.scene["type"]
     if scene == "profile":
         scene += f" (scenario {cfg.scene['scenario']})"
-    print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}, observer {cfg.observer} "
+    dev = f", device {cfg.device.source}" if cfg.device is not None else ""
+    print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}{dev}, observer {cfg.observer} "
           f"(gain {cfg.gain():g}), velocity {cfg.velocity_filter}, scene {scene}", flush=True)
     code = 0
     try:
         daemon.run(n_cycles=args.cycles, duration=args.duration)
-    except (NodeMissingError, FirmwareError) as e:
+    except (NodeMissingError, FirmwareError, CommandConflictError) as e:
         print(f"haptics daemon: {e}", file=err)
         code = 1
     except Exception as e:  # the loop crashed: the brakes were zeroed by run()'s shutdown
@@ -227,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    if daemon.client.silent:  # refused: another host has the device, this daemon never commanded it
+        return code
     print("haptics daemon: stopped; brakes at zero current", flush=True)
     print(daemon.table(), flush=True)
     if args.telemetry:

@@ -57,6 +57,9 @@ def add_parser(sub) -> None:
                    help=f"hub port on 127.0.0.1 (default {DEFAULT_PORT}, the built-in default bus)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="device time per scenario [s] (default: each scenario's own duration)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="a device file: the emulated device's parameters and the daemon's model "
+                   "(docs/devices.md; default: the paper's device)")
     p.set_defaults(func=run)
 
 
@@ -75,7 +78,8 @@ def _wait_listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) ->
     raise RuntimeError(f"no hub listening on 127.0.0.1:{port} after {timeout:.0f} s")
 
 
-def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, bar: tqdm, env: dict) -> dict:
+def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, bar: tqdm, env: dict,
+                  device: str | None = None) -> dict:
     """One scenario through the bus: the daemon here, the emulator in a child process."""
     cfg = parse_config({
         "scene": {"type": "profile", "scenario": sid},
@@ -85,13 +89,14 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
         # lockstep: the device waits for each command, so no timer and no stale limit in between
         "loop": {"stale_limit": 30.0, "frame_timeout": 30.0, "status_every": 0.0},
         "telemetry": {"path": str(out / f"telemetry_S{sid}.npz")},
-    })
+    }, device=device)
     # the daemon joins the bus first: the device's first frames go to whoever is already on it
     daemon = Daemon(open_bus(interface="socketcand", port=port), cfg, status=None, owns_bus=True)
     sim = subprocess.Popen(
         _cli("sim", "--interface", "socketcand", "--channel", "vcan0", "--port", str(port),
              "--scenario", str(sid), "--truth", "--stagger", "--lockstep", "--lockstep-timeout", "30",
-             "--status-every", "0"),
+             "--status-every", "0", *(("--device", device) if device else ()),
+             "--node-base", hex(cfg.node_base)),
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     done = threading.Event()
 
@@ -120,7 +125,8 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
         raise RuntimeError(f"S{sid}: no TRUTH frames reached the daemon")
     t, F_true, F_hat = tel["t"][ok], tel["F_true"][ok], tel["F_hat"][ok]
     edges = [e + t[0] for e in scn.force.edges(scn.duration)]
-    row = {"scenario": sid, "estimator": observer, "sensing": "encoder_kalman", "encoder_bits": 14,
+    row = {"scenario": sid, "estimator": observer, "sensing": "encoder_kalman",
+           "encoder_bits": cfg.encoder_bits,
            **{k: v for k, v in table3(t, F_true, F_hat).items() if k in KEYS},
            "edges_excluded": {k: v for k, v in table3(t, F_true, F_hat, edges, scn.edge_window).items()
                               if k in KEYS},
@@ -146,6 +152,14 @@ def run(args) -> int:
         print(f"haptics demo: error: --scenarios: expected ids among {', '.join(map(str, S))}, "
               f"got {args.scenarios!r}", file=sys.stderr)
         return 2
+    if args.device:  # before any process starts
+        from estimator.device_file import DeviceFileError, load_device
+
+        try:
+            load_device(args.device)
+        except DeviceFileError as err:
+            print(f"haptics demo: error: {err}", file=sys.stderr)
+            return 2
     out = Path(args.out or f"haptics-demo-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"output folder: {out}")
@@ -170,10 +184,12 @@ def run(args) -> int:
                   desc="through the bus") as bar:
             for i in ids:
                 bar.set_postfix_str(f"S{i}")
-                rows.append(_bus_scenario(scns[i], i, args.observer, args.port, n_of[i], out, bar, env))
+                rows.append(_bus_scenario(scns[i], i, args.observer, args.port, n_of[i], out, bar, env,
+                                          args.device))
     except (RuntimeError, OSError) as err:
         print(f"haptics demo: error: {err}", file=sys.stderr)
         return 1
+
     finally:
         log_out = stop_child(logger, signal.SIGINT, timeout=20.0)
         stop_child(hub, signal.SIGINT, timeout=20.0)
