@@ -6,7 +6,7 @@ scenario run offline and through the bus computes the same cycle.
 
 from __future__ import annotations
 
-from .control_step import USER_FORCE, BrakeMap, ControlStep, Scene, VelocityFilter
+from .control_step import USER_FORCE, BrakeMap, Controller, ControlStep, Scene, VelocityFilter
 from .force_approx import ForceApproximation
 from .hysteresis import LinearBrakeMap
 from .observers import JointStateEstimator, Observer
@@ -18,7 +18,8 @@ from .scenario import ObserverGains
 def build_step(params: DeviceParams, estimator: str | Observer, *, dt: float = 1e-3, bits: int = 24,
                velocity: VelocityFilter | None = None, gains: ObserverGains | None = None,
                gain: float | None = None, controlled: bool = False, scene: Scene | None = None,
-               brake_map: BrakeMap | None = None, user_force: str = "observer") -> ControlStep:
+               brake_map: BrakeMap | None = None, user_force: str = "observer",
+               controller: Controller | None = None) -> ControlStep:
     """The ControlStep of one host.
 
     ``estimator`` is a registry name (``estimator.registry``; ``bits``, ``gains`` and ``gain`` build
@@ -26,7 +27,8 @@ def build_step(params: DeviceParams, estimator: str | Observer, *, dt: float = 1
     a joint-state estimator gets none, it estimates θ̇ itself. ``controlled``: run the
     force-approximation controller (desired force from ``scene``, or the ``F_d`` passed to each
     step) and map torques to currents with ``brake_map`` (default: the linear map, the paper's);
-    otherwise free motion, brakes released."""
+    otherwise free motion, brakes released. ``controller`` replaces the force-approximation
+    controller (e.g. a log replay's: the torque the logged command applied)."""
     if user_force not in USER_FORCE:
         raise ValueError(f"user_force must be one of {USER_FORCE}, got {user_force!r}")
     obs = (make_estimator(estimator, params, bits=bits, dt=dt, gains=gains, gain=gain)
@@ -35,6 +37,7 @@ def build_step(params: DeviceParams, estimator: str | Observer, *, dt: float = 1
         velocity = None
     if not controlled:
         return ControlStep(params, obs, dt=dt, velocity=velocity)
-    return ControlStep(params, obs, dt=dt, velocity=velocity, controller=ForceApproximation(params, dt=dt),
+    ctrl = controller if controller is not None else ForceApproximation(params, dt=dt)
+    return ControlStep(params, obs, dt=dt, velocity=velocity, controller=ctrl,
                        scene=scene, brake_map=brake_map if brake_map is not None else LinearBrakeMap(params),
                        user_force=user_force)

@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "demo": "tools.cli.demo",
     "known-edges": "tools.report.known_edges",
     "device": "tools.device.cli",
+    "replay": "tools.buslog.replay",
 }
 
 
