@@ -59,12 +59,14 @@ def test_every_params_field_is_set_by_some_key() -> None:
         if new is None:
             new = tuple(e + 1.0 for e in v) if isinstance(v, tuple) else (1.0 if v is None else 1.5 * v)
         d = k.set(base, new)
-        touched |= {f.name for f in fields(DeviceParams) if getattr(d.params, f.name) != getattr(PAPER, f.name)}
+        touched |= {f.name for f in fields(DeviceParams)
+                    if getattr(d.params, f.name) != getattr(PAPER, f.name)}
     assert touched == {f.name for f in fields(DeviceParams)}
 
 
 def test_units_at_the_edges_degrees_and_the_torque_constant() -> None:
-    d = parse_device("[geometry]\nleg_angles_deg = [90.0, -30.0, -150.0]\n[encoder]\noffsets_deg = [1.0, 0, 0]\n"
+    d = parse_device("[geometry]\nleg_angles_deg = [90.0, -30.0, -150.0]\n"
+                     "[encoder]\noffsets_deg = [1.0, 0, 0]\n"
                      "[brake]\ntorque_constant = 0.8\nmax_current = 0.25\n")
     assert d.params.leg_angles == pytest.approx((math.pi / 2, -math.pi / 6, -5 * math.pi / 6))
     assert d.params.encoder_offsets[0] == pytest.approx(math.pi / 180)

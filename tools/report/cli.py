@@ -116,9 +116,10 @@ def select_sensing(args) -> list[Sensing]:
             b = int(tok.strip())
         except ValueError:
             b = None
-        if b is None or not 4 <= b <= 24:
-            raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not a resolution 4..24 bits/rev "
-                                f"(e.g. {', '.join(map(str, ENCODER_BITS))})")
+        allowed = dict.fromkeys((*ENCODER_BITS, getattr(args, "device_bits", 14)))
+        if b not in allowed:
+            raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not one of "
+                                f"{', '.join(map(str, allowed))}")
         bits.append(b)
     return out + [Sensing("encoder_kalman", b) for b in dict.fromkeys(bits)]
 
