@@ -24,6 +24,7 @@ SUBCOMMANDS = {
     "known-edges": "tools.report.known_edges",
     "device": "tools.device.cli",
     "replay": "tools.buslog.replay",
+    "identify": "tools.identify.cli",
 }
 
 

@@ -1,0 +1,1 @@
+"""``haptics identify``: a device's dynamic parameters from a recorded bus log."""
