@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "device": "tools.device.cli",
     "replay": "tools.buslog.replay",
     "identify": "tools.identify.cli",
+    "conformance": "tools.conformance.cli",
 }
 
 

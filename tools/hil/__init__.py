@@ -13,6 +13,9 @@ Options (defaults: the in-process ``virtual`` bus)::
     --hil-channel NAME                      socketcan channel (default vcan0 or
                                             $HAPTICS_SOCKETCAN_CHANNEL); virtual/hub: channel name
     --hil-timeout S                         lockstep waits and start-up (default 30 s)
+    --hil-conformance                       add the protocol's conformance rules as test items
+                                            (tools/conformance/plugin.py: --hil-conformance-faults,
+                                            --hil-conformance-external, --hil-node-base)
 
 Fixtures:
 
@@ -67,6 +70,15 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                 help="channel: socketcan (default vcan0 or $HAPTICS_SOCKETCAN_CHANNEL); virtual/hub name")
     g.addoption("--hil-timeout", type=float, default=30.0, metavar="S",
                 help="lockstep waits and start-up timeout of the HIL fixtures (default 30 s)")
+    from tools.conformance.plugin import add_options
+
+    add_options(g)
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
+    from tools.conformance.plugin import collect
+
+    collect(session, config, items)
 
 
 def pytest_configure(config: pytest.Config) -> None:
