@@ -104,19 +104,17 @@ def test_the_report_states_the_mismatch_and_what_it_costs(tmp_path, capsys) -> N
     assert main(["report", "--scenario-file", str(f), "--estimators", "momentum", "--quiet",
                  "--json", str(out), "--markdown", f"{doc}#mismatch"]) == 0
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["rows"]}
-    assert set(rows) == {"m", "d"}  # the matched twins are measured, not listed
+    assert set(rows) == {"m", "d"}  # the matched runs are measured, not listed
     m, d = rows["m"], rows["d"]
     assert m["plant_mismatch"]["model.m"]["relative_pct"] == pytest.approx(20.0)
     assert set(d["plant_mismatch"]) == {"damping.c_d"}
-    # the matched model: the same scenario with the truth = the host's model, run independently here
-    (bare,) = parse_scenarios(SCENARIOS.split("[[scenario]]\nid = \"d\"")[0].replace(
-        'plant = { inertia = "+20%" }', ""), "b.toml")
-    assert bare.plant is None
-    base = run_scenario(bare, "momentum")
+    # the matched model: the same device, the host given the truth's parameters, run independently
     from estimator.metrics import table3
 
-    want = table3(base.t, base.F_true, base.F_hat)
-    for r in (m, d):
+    for r, scn in zip((m, d), parse_scenarios(SCENARIOS, "s.toml"), strict=True):
+        truth = plant_for(scn, PAPER.without_gravity())
+        base = run_scenario(scn, "momentum", params=truth, plant_params=truth)
+        want = table3(base.t, base.F_true, base.F_hat)
         for k in ("mean_direction_error_deg", "mean_magnitude_error_pct"):
             assert r["matched_model"][k] == pytest.approx(want[k], rel=1e-12)
             assert r["loss"][k] == pytest.approx(r[k] - want[k], abs=1e-12)

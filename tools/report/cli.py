@@ -24,8 +24,9 @@ brake hysteresis (S5, S6) get a second set of rows with the host's identified Pr
 
 ``--device FILE.toml`` is the host's model (a device file, estimator/device_file.py; default the
 paper's device). A scenario with ``plant = { ... }`` runs the truth on other parameters: its rows
-say so (``"plant_mismatch"``) and carry the same scenario's matched-model run (``"matched_model"``,
-``"loss"``; tools/report/mismatch.py); ``--markdown`` then writes the mismatch table.
+say so (``"plant_mismatch"``) and carry the matched-model run of the same device (the host given the
+truth's parameters: ``"matched_model"``, and ``"loss"``; tools/report/mismatch.py); ``--markdown``
+then writes the mismatch table.
 """
 
 from __future__ import annotations
@@ -188,26 +189,18 @@ def run(args) -> int:
         print(f"haptics report: error: {err}", file=sys.stderr)
         return 2
     runs = [(scn, comp) for scn in scenarios for comp in ((False, True) if scn.hysteresis else (False,))]
-    # a mismatched scenario is also run with the plant = the host's model, unless the list has it
-    twins = {scn.id: mm.matched(scn, scenarios) for scn in scenarios if mm.has_plant(scn)}
-    new_twins: list[Scenario] = []  # Scenario holds a dict: not hashable, compared by value
-    for t in twins.values():
-        if t not in scenarios and t not in new_twins:
-            new_twins.append(t)
-    extra = [(t, comp) for t in new_twins for comp in ((False, True) if t.hysteresis else (False,))]
-    samples = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs + extra)
+    mismatched = any(mm.has_plant(scn) for scn in scenarios)
+    # a mismatched scenario runs twice: the host on its own model, then on the truth's (matched)
+    samples = sum(int(round(scn.duration / scn.dt)) * (2 if mm.has_plant(scn) else 1) for scn, _ in runs)
     total = samples * len(estimators) * len(sensings)
     bar = tqdm(total=total, unit="sample", unit_scale=True, disable=args.quiet, file=sys.stderr,
                desc="simulating")
     rows, results, sim_time = [], {}, 0.0
-    base_rows: dict = {}  # (scenario id, estimator, sensing, compensated) -> row, for the twins
-    mismatched: list[tuple] = []
     wall0 = time.perf_counter()
     ident = None
     for sen in sensings:
         tag = "" if sen.ideal else f" {sen.kind} {sen.encoder_bits} bit"
-        for scn, comp in runs + extra:
-            twin_only = (scn, comp) in extra
+        for scn, comp in runs:
             if comp and ident is None:
                 bar.set_postfix_str("identifying the host's brake model")
                 ident = identified_host_model(scenario_params(scn, device.params))[1]
@@ -222,21 +215,20 @@ def run(args) -> int:
                 try:
                     res = run_scenario(scn, est, params=scenario_params(scn, device.params),
                                        progress=progress, compensated=comp, sensing=sen)
+                    row = row_for(res)
+                    if row["plant_mismatch"]:  # the same device, the host knowing it: what is lost
+                        done[0] = 0
+                        base = run_scenario(scn, est, params=res.plant, plant_params=res.plant,
+                                            progress=progress, compensated=comp, sensing=sen)
+                        mm.attach(row, row_for(base))
+                        sim_time += scn.duration
                 except (WorkspaceError, DeviceFileError) as err:
                     bar.close()
                     print(f"haptics report: scenario {scn.id} ({est}{tag}) failed: {err}", file=sys.stderr)
                     return 1
-                row = row_for(res)
-                base_rows[(scn.id, est, sen, comp)] = row
                 sim_time += scn.duration
-                if twin_only:
-                    continue
                 results.setdefault((scn.id, sen), []).append(res)
                 rows.append(row)
-                if mm.has_plant(scn):
-                    mismatched.append((row, scn, est, sen, comp))
-    for row, scn, est, sen, comp in mismatched:  # what the mismatch costs: against the matched twin
-        mm.attach(row, base_rows[(twins[scn.id].id, est, sen, comp)])
     wall_sim = time.perf_counter() - wall0
     bar.close()
     wall = wall_sim
@@ -248,9 +240,9 @@ def run(args) -> int:
     if len(sensings) > 1:
         print("\nmean direction error [deg] and mean magnitude error [%] per sensing, and the paper's")
         print(format_side_by_side(rows, sensings))
-    if twins:
-        print("\nmodel mismatch (the truth's parameters ≠ the host's; matched: the same scenario with the "
-              "host's model as the truth)")
+    if mismatched:
+        print("\nmodel mismatch (the truth's parameters ≠ the host's; matched: the same device with the "
+              "host given the truth's parameters)")
         print(mm.format_text(rows))
     tail = (f"true force = hand force on the handle (profile + hand impedance); simulated "
             f"{sim_time:.1f} s in {wall:.1f} s ({sim_time / wall:.1f}× real time)")
@@ -286,7 +278,7 @@ def run(args) -> int:
 
         try:
             argv = getattr(args, "argv", None)
-            text = mm.markdown(rows, argv) if twins else markdown(rows, sensings, argv)
+            text = mm.markdown(rows, argv) if mismatched else markdown(rows, sensings, argv)
             print(f"wrote {write(args.markdown, text)}")
         except MarkdownTargetError as err:
             print(f"haptics report: error: {err}", file=sys.stderr)

@@ -2,8 +2,9 @@
 
 A scenario with a ``plant = { ... }`` (estimator/device_file.py) runs the emulated device on other
 parameters than the host's. Its rows carry ``"plant_mismatch"`` (every key that differs: host,
-plant, relative %) and, from the same scenario run once more with the plant equal to the host's
-model, ``"matched_model"`` (that run's metrics) and ``"loss"`` (mismatched − matched).
+plant, relative %) and, from the same scenario on the same device run once more with the host given
+the truth's parameters, ``"matched_model"`` (that run's metrics) and ``"loss"`` (mismatched −
+matched): what each estimator loses by not knowing the device.
 """
 
 from __future__ import annotations
@@ -19,16 +20,6 @@ _SHORT = {"model.I_a": "I_a", "model.m": "m", "damping.c_d": "c_d", "model.arm_g
 
 def has_plant(scn: Scenario) -> bool:
     return scn.plant is not None and not scn.plant.is_empty
-
-
-def matched(scn: Scenario, scenarios: list[Scenario]) -> Scenario:
-    """The matched-model twin of ``scn``: a scenario of the list equal to it but for its id, name, notes
-    and plant, else ``scn`` itself without its plant."""
-    bare = scn.with_(plant=None)
-    for other in scenarios:
-        if not has_plant(other) and bare.with_(id=other.id, name=other.name, notes=other.notes) == other:
-            return other
-    return bare
 
 
 def summary(mismatch: dict) -> str:
