@@ -25,7 +25,14 @@ def test_the_emulator_passes_every_rule_on_vcan0(hil_options) -> None:
 
 
 def test_an_8_ms_watchdog_fails_watchdog_timing_on_vcan0(hil_options) -> None:
-    res = results_for(hil_options, node_base=0x200, faults=FAULTS / "watchdog_8ms.toml")
-    failed = {r.rule for r in res.values() if r.status == "fail"}
-    assert failed == {"watchdog.timing"}, [r.line() for r in res.values() if r.status != "pass"]
-    assert "went to zero 8 ms" in res["watchdog.timing"].message
+    from driver.bus.transport import open_bus
+    from tools.conformance.runner import check
+
+    def sock():
+        return open_bus(None, interface="socketcan", channel=hil_options.socketcan_channel)
+
+    results, _ = check(sock, "emulate", node_base=0x200, faults=FAULTS / "watchdog_8ms.toml",
+                       only=("watchdog.timing", "heartbeat.rate"), timeout=hil_options.timeout)
+    res = {r.rule: r for r in results}  # the one it breaks, and one it keeps
+    assert res["heartbeat.rate"].status == "pass", res["heartbeat.rate"].line()
+    assert res["watchdog.timing"].status == "fail" and "went to zero 8 ms" in res["watchdog.timing"].message

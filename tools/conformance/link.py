@@ -15,6 +15,7 @@ real time (it advances on its own).
 
 from __future__ import annotations
 
+import bisect
 import time
 from dataclasses import dataclass, field
 from typing import Protocol as TypingProtocol
@@ -64,6 +65,11 @@ class Link:
     enc_status: int = 0
     _cmd_counter: int = 0
     sent: list[tuple[int, can.Message]] = field(default_factory=list)  # (s it answered, frame)
+    _by_name: dict[str, list[Frame]] = field(default_factory=dict)  # the frames by name, in order
+
+    def _keep(self, f: Frame) -> None:
+        self.frames.append(f)
+        self._by_name.setdefault(f.name, []).append(f)
 
     def _recv_until_encoder(self, timeout: float) -> None:
         enc = self.proto.can_id("ENCODER")
@@ -84,7 +90,7 @@ class Link:
                 self.s += 1
                 if sig is not None:
                     self.counter, self.enc_status = int(sig["ENC_Counter"]), int(sig["ENC_Status"])
-            self.frames.append(Frame(self.s, name, msg, sig))
+            self._keep(Frame(self.s, name, msg, sig))
             if name == "ENCODER":
                 return
 
@@ -118,8 +124,11 @@ class Link:
 
     # ------------------------------------------------------------------ what was received
     def of(self, name: str, since: int = -1, until: int | None = None) -> list[Frame]:
-        return [f for f in self.frames if f.name == name and f.after >= since
-                and (until is None or f.after <= until)]
+        """The frames called ``name`` filed under samples ``since``..``until``, in order."""
+        got = self._by_name.get(name, [])
+        i = bisect.bisect_left(got, since, key=lambda f: f.after)  # the rules ask every sample: no scans
+        j = len(got) if until is None else bisect.bisect_right(got, until, key=lambda f: f.after)
+        return got[i:j]
 
     def drain(self, wait: float = 0.2) -> None:
         """Frames already on their way after the last sample (the last tick's)."""
@@ -130,4 +139,4 @@ class Link:
                 return
             name = self.proto.name_of(msg.arbitration_id)
             if name is not None and name != "BRAKE_CMD" and not msg.is_extended_id:
-                self.frames.append(Frame(self.s, name, msg, self.proto.decode(msg)))
+                self._keep(Frame(self.s, name, msg, self.proto.decode(msg)))
