@@ -86,6 +86,8 @@ class LogProcess:
         self.count: int | None = None
 
     def start(self) -> None:
+        if self.proc is not None:  # started already (before the daemon joined the bus)
+            return
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, env=env)
@@ -180,13 +182,12 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"haptics daemon: {e}", file=err)
         return 2
+    recorders: list = []
+    bus = None
     try:
-        bus = open_bus(args)
-    except BusOpenError as e:
-        print(f"haptics daemon: {e}", file=err)
-        return 2
-    recorders = []
-    try:
+        # the recorder joins the bus before the daemon does: every frame the daemon can receive is in
+        # the log (haptics replay reproduces the daemon from it), not only those after the recorder's
+        # slower start-up
         if args.log_can:
             from tools.buslog.log import _writer
 
@@ -198,14 +199,20 @@ def run(args: argparse.Namespace) -> int:
             if iface == "virtual":  # in-process only: the recorder must live in this process
                 recorders.append(CanRecorder(open_bus(args), args.log_can))
             else:
-                recorders.append(LogProcess(_bus_argv(args), args.log_can))
+                rec = LogProcess(_bus_argv(args), args.log_can)
+                recorders.append(rec)
+                rec.start()
+        bus = open_bus(args)
         status = None if args.quiet else (lambda line: print(line, flush=True))
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True)
-    except (BusOpenError, ConfigError, ValueError, OSError) as e:
+    except (BusOpenError, ConfigError, ValueError, OSError, RuntimeError) as e:
         for r in recorders:
-            if isinstance(r, CanRecorder):
+            try:
                 r.stop()
-        bus.shutdown()
+            except Exception:  # noqa: BLE001 — the error to report is the first one
+                pass
+        if bus is not None:
+            bus.shutdown()
         print(f"haptics daemon: {e}", file=err)
         return 2
 

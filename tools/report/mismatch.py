@@ -31,7 +31,10 @@ def summary(mismatch: dict) -> str:
             continue
         name = _SHORT.get(key, key)
         rel = v.get("relative_pct")
-        parts.append(f"{name} {rel:+.0f} %" if rel is not None else f"{name} {v['plant']}")
+        if rel is None:
+            parts.append(f"{name} {v['plant']}")
+        else:  # whole percents for a set mismatch, three digits for an identified model's residue
+            parts.append(f"{name} {rel:+.0f} %" if abs(rel) >= 0.995 else f"{name} {rel:+.2g} %")
     return ", ".join(parts)
 
 
