@@ -24,6 +24,9 @@ import can
 
 from tools.conformance.spec import Protocol
 
+#: [s] an answer later than this after its ENCODER frame (half the watchdog) counts as late
+LATE = 0.0025
+
 
 class ConformanceError(RuntimeError):
     """The device stopped answering (no ENCODER frame in time): no rule can be checked further."""
@@ -66,6 +69,10 @@ class Link:
     _cmd_counter: int = 0
     sent: list[tuple[int, can.Message]] = field(default_factory=list)  # (s it answered, frame)
     _by_name: dict[str, list[Frame]] = field(default_factory=dict)  # the frames by name, in order
+    #: samples the tester answered later than LATE after their ENCODER frame reached the bus, and how
+    #: late [s] (a real-time device's watchdog trips on a slow tester: a failure may be the tester's)
+    late: dict[int, float] = field(default_factory=dict)
+    _enc_stamp: float = 0.0
 
     def _keep(self, f: Frame) -> None:
         self.frames.append(f)
@@ -88,6 +95,7 @@ class Link:
             sig = self.proto.decode(msg)
             if name == "ENCODER":
                 self.s += 1
+                self._enc_stamp = msg.timestamp
                 if sig is not None:
                     self.counter, self.enc_status = int(sig["ENC_Counter"]), int(sig["ENC_Status"])
             self._keep(Frame(self.s, name, msg, sig))
@@ -111,6 +119,9 @@ class Link:
 
     def step(self, *frames: can.Message) -> None:
         """Answer the current sample with ``frames`` (none: stay silent) and wait for the next one."""
+        lag = time.time() - self._enc_stamp  # the transports stamp frames on the wall clock
+        if frames and lag > LATE:
+            self.late[self.s] = lag
         for f in frames:
             self.bus.send(f)
             self.sent.append((self.s, f))

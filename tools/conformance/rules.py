@@ -27,7 +27,7 @@ from tools.conformance.checks import (
     rejects,
     stale_frame,
 )
-from tools.conformance.link import ConformanceError, Link
+from tools.conformance.link import LATE, ConformanceError, Link
 
 
 @dataclass(frozen=True)
@@ -105,4 +105,11 @@ def run(link: Link, only: tuple[str, ...] | None = None) -> list[Result]:
             results += [Result(q.id, q.section, q.title, "fail", "not run: the device stopped answering")
                         for q in rules[i + 1:]]
             break
+    realtime = getattr(link.target, "sample_timeout", 0.0) > 0 and "lockstep" not in link.target.name
+    if realtime and link.late:
+        worst = max(link.late.values())
+        note = (f" (the tester answered {len(link.late)} samples over {LATE * 1e3:g} ms late, the worst "
+                f"{worst * 1e3:.1f} ms: on a real-time device a failure here may be the tester's)")
+        results = [Result(r.rule, r.section, r.title, r.status, r.message + note) if r.status == "fail" else r
+                   for r in results]
     return results
