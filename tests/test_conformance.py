@@ -119,3 +119,9 @@ def test_the_pytest_plugin_adds_one_item_per_rule(tmp_path) -> None:
                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
     assert bad.returncode == 1 and "3 failed" in bad.stdout
     assert "test_conformance[reject.stale_counter]" in bad.stdout
+
+
+def test_the_protocol_doc_names_every_rule() -> None:
+    doc = (ROOT / "docs" / "protocol.md").read_text()
+    missing = [r for r in IDS if f"`{r}`" not in doc]
+    assert not missing, f"docs/protocol.md does not name the rules {missing}"
