@@ -14,7 +14,8 @@ loop runs from the first ENCODER frame on; the brake node must have been heard w
 emulator's brake node only speaks once the device runs, hence after, not before, the first frame).
 
 **One controller per device.** Before its first command the daemon watches the bus for
-``loop.listen`` s: valid BRAKE_CMD frames for its node base that it did not send (the transports
+``loop.listen`` s (or until the device has streamed ``LISTEN_SAMPLES`` samples with no command
+from anyone): valid BRAKE_CMD frames for its node base that it did not send (the transports
 deliver other senders' frames, never its own) or BRAKE_STATUS frames with FAULT_CONFLICT (the
 node's report of two command streams; ``DeviceClient.conflict`` says how many count), and it
 refuses to start, having sent nothing (not even zero
@@ -76,6 +77,8 @@ from estimator.mat3 import ZERO3
 from estimator.params import HOME
 
 log = logging.getLogger("driver.daemon")
+#: samples streamed without anyone's command after which the start-up listen ends early
+LISTEN_SAMPLES = 20
 _NAN3 = (float("nan"),) * 3
 
 
@@ -272,12 +275,15 @@ class Daemon:
                 break
 
     def _listen(self) -> None:
-        """Watch the bus before the first command; another host commanding the device: refuse."""
+        """Watch the bus before the first command; another host commanding the device: refuse.
+        A device that streams LISTEN_SAMPLES samples meanwhile with no command from anyone has no
+        other host (a lockstep device only advances on commands): the daemon need not wait longer."""
         client, listen = self.client, self.cfg.listen
         end = time.monotonic() + listen
+        seen0 = client.encoder_frames
         while not client.conflict and not self._stop.is_set():
             left = end - time.monotonic()
-            if left <= 0:
+            if left <= 0 or (client.encoder_frames - seen0 >= LISTEN_SAMPLES and not client.foreign_commands):
                 break
             client.poll(min(left, 0.01))
         if client.conflict:

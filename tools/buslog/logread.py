@@ -126,7 +126,7 @@ class HostView:
 
 def host_view(frames: list[can.Message], ids: NodeIds | None = None, *, encoder_bits: int = 14,
               offsets: tuple[float, float, float] = (0.0, 0.0, 0.0), dt: float = 1e-3,
-              stale_limit: float = 0.010, watchdog: int = 5, firmware=(0, 1, 0),
+              stale_limit: float = 0.010, watchdog: int = 5, firmware: tuple[int, int, int] = (0, 1, 0),
               source: str = "log") -> HostView:
     """Decode one device's frames (module docstring); LogError if it sent no ENCODER frame."""
     ids = ids or NodeIds()
@@ -137,7 +137,7 @@ def host_view(frames: list[can.Message], ids: NodeIds | None = None, *, encoder_
     truth_wait: dict[int, tuple] = {}  # TRUTH frames ahead of their sample, by counter
     by_counter: dict[int, int] = {}  # counter -> latest row with it (for TRUTH after its sample)
 
-    def on_truth(force, counter: int) -> None:
+    def on_truth(force: tuple[float, float, float], counter: int) -> None:
         row = by_counter.get(counter)
         if row is not None and row >= len(rows) - 2 and np.isnan(rows[row][6][0]):
             rows[row][6] = tuple(force)

@@ -35,7 +35,7 @@ from tools.buslog.replay_run import METRICS, Replay, replay
 OUT_FORMATS = (".npz", ".csv")
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     from driver.bus.transport import parse_int
 
     p = sub.add_parser("replay", help="run estimators over a recorded bus log (Table 3 with TRUTH frames)",

@@ -27,7 +27,7 @@ import numpy as np
 from driver.config import DaemonConfig, make_observer, make_velocity
 from driver.daemon import build_step as daemon_step
 from estimator.assembly import build_step
-from estimator.control_step import Measurement
+from estimator.control_step import ControlStep, Measurement
 from estimator.force_approx import STILL_EPS
 from estimator.mat3 import ZERO3, Vec3
 from estimator.metrics import table3
@@ -92,7 +92,7 @@ def _logged_controlled(view: HostView, cfg: DaemonConfig) -> bool:
     return cfg.controlled or bool(np.any(view.command > 0.0))
 
 
-def make_step(view: HostView, cfg: DaemonConfig, name: str):
+def make_step(view: HostView, cfg: DaemonConfig, name: str) -> tuple[ControlStep, LoggedCommand | None, str]:
     """(ControlStep, LoggedCommand or None, mode) for estimator ``name`` on this log."""
     if name == cfg.observer:
         return daemon_step(cfg), None, "closed"

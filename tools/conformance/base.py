@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from tools.conformance import spec as S
-from tools.conformance.link import ConformanceError, Link
+from tools.conformance.link import ConformanceError, Frame, Link
 
 A = (0.05, 0.03, 0.02)  # [A] the steady command
 B = (0.0, 0.11, 0.07)  # [A] what a rejected frame asks for (must never show)
@@ -31,24 +31,24 @@ class Session:
     notes: dict = field(default_factory=dict)
 
 
-def sig(f, key: str) -> int:
+def sig(f: Frame, key: str) -> int:
     return int(f.signals[key])
 
 
-def currents_of(f) -> tuple[float, float, float]:
+def currents_of(f: Frame) -> tuple[float, float, float]:
     s = f.signals
     return (s["BST_Current1"], s["BST_Current2"], s["BST_Current3"])
 
 
-def close_to(a, b, tol: float = 1.5e-3) -> bool:
+def close_to(a: Sequence[float], b: Sequence[float], tol: float = 1.5e-3) -> bool:
     return all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
 
 
-def brake_heartbeats(link: Link, since: int = -1):
+def brake_heartbeats(link: Link, since: int = -1) -> list[Frame]:
     return [f for f in link.of("HEARTBEAT_BRAKE", since) if f.signals is not None]
 
 
-def run_until(link: Link, cond: Callable[[], bool], limit: int, currents=A) -> bool:
+def run_until(link: Link, cond: Callable[[], bool], limit: int, currents: Sequence[float] = A) -> bool:
     for _ in range(limit):
         if cond():
             return True
@@ -56,7 +56,7 @@ def run_until(link: Link, cond: Callable[[], bool], limit: int, currents=A) -> b
     return cond()
 
 
-def next_brake_heartbeat(link: Link, since: int, limit: int = 250, currents=A):
+def next_brake_heartbeat(link: Link, since: int, limit: int = 250, currents: Sequence[float] = A) -> Frame:
     """Run with valid commands until a brake heartbeat after ``since`` arrived; returns it."""
     run_until(link, lambda: bool(brake_heartbeats(link, since + 1)), limit, currents)
     got = brake_heartbeats(link, since + 1)

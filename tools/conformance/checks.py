@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import can
+
 from tools.conformance import spec as S
 from tools.conformance.base import (
     A,
@@ -19,7 +21,7 @@ from tools.conformance.base import (
     run_until,
     sig,
 )
-from tools.conformance.link import Link
+from tools.conformance.link import Frame, Link
 
 
 def r_boot(link: Link, ses: Session) -> None:
@@ -61,7 +63,7 @@ def r_encoder(link: Link, ses: Session) -> None:
         raise RuleFailure("encoder.counter", f"ENC_Status {sorted(st - {0})} in steady operation: expected 0")
 
 
-def intervals(frames) -> list[int]:
+def intervals(frames: list[Frame]) -> list[int]:
     return [frames[i].after - frames[i - 1].after for i in range(1, len(frames))]
 
 
@@ -110,7 +112,7 @@ def r_applies(link: Link, ses: Session) -> None:
                           "expected those currents, watchdog OK, no fault")
 
 
-def rejects(rule: str, what: str, make: Callable[[Link], object]) -> Callable[[Link, dict], None]:
+def rejects(rule: str, what: str, make: Callable[[Link], object]) -> Callable[[Link, Session], None]:
     def check(link: Link, ses: Session) -> None:
         hb0 = next_brake_heartbeat(link, link.s)
         r0 = sig(hb0, "HB_Rejected")
@@ -136,11 +138,11 @@ def last_accepted(link: Link) -> int:
     return next(f.data[6] for s, f in reversed(link.sent) if len(f.data) == 8)
 
 
-def stale_frame(link: Link):
+def stale_frame(link: Link) -> can.Message:
     return link.proto.brake_cmd(B, (last_accepted(link) - 1) & 0xFF)
 
 
-def duplicate_frame(link: Link):
+def duplicate_frame(link: Link) -> can.Message:
     return link.proto.brake_cmd(B, last_accepted(link))
 
 
@@ -192,7 +194,6 @@ def r_watchdog(link: Link, ses: Session) -> None:
 def r_recovery(link: Link, ses: Session) -> None:
     if "announce_latency" not in ses.notes:
         raise Skip("needs watchdog.timing's expiry first")
-    st = [f for f in link.of("BRAKE_STATUS", link.s - 30) if f.signals is not None][-1:]
     link.run(25, A)
     st = [f for f in link.of("BRAKE_STATUS", link.s - 12) if f.signals is not None]
     if not st or sig(st[-1], "BST_Watchdog") != 0 or not close_to(currents_of(st[-1]), A):

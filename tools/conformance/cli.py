@@ -23,7 +23,7 @@ import json
 import sys
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     from driver.bus.transport import add_bus_command
 
     p = add_bus_command(sub, "conformance", "check a device on a bus against the protocol (docs/protocol.md)",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import bisect
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol as TypingProtocol
 
@@ -112,7 +113,7 @@ class Link:
         self._cmd_counter = (c + 1) & 0xFF
         return c
 
-    def command(self, currents=(0.0, 0.0, 0.0), **kw) -> can.Message:
+    def command(self, currents: Sequence[float] = (0.0, 0.0, 0.0), **kw: object) -> can.Message:
         """A valid BRAKE_CMD with the next counter (``counter=`` to choose it)."""
         c = kw.pop("counter", None)
         return self.proto.brake_cmd(currents, self.next_counter() if c is None else c, **kw)
@@ -128,7 +129,7 @@ class Link:
         self.target.advance(bool(frames))
         self._recv_until_encoder(self.timeout if frames else self.target.sample_timeout + self.timeout)
 
-    def run(self, n: int, currents=(0.0, 0.0, 0.0)) -> None:
+    def run(self, n: int, currents: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """``n`` samples, each answered with one valid command."""
         for _ in range(n):
             self.step(self.command(currents))

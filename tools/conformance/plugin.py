@@ -6,14 +6,20 @@ reports its rule."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import can
 import pytest
+
+if TYPE_CHECKING:
+    from tools.hil.device import HilOptions
 
 MODULE = Path(__file__).with_name("pytest_check.py")
 
 
-def add_options(group) -> None:
+def add_options(group: pytest.OptionGroup) -> None:
     group.addoption("--hil-conformance", action="store_true",
                     help="add the protocol conformance rules (tools/conformance) as test items")
     group.addoption("--hil-conformance-faults", metavar="F.toml", default=None,
@@ -44,7 +50,8 @@ def session_results(config: pytest.Config) -> dict:
         pytest.skip(str(err))
 
 
-def results_for(opts, *, faults=None, external: bool = False, node_base: int = 0x100) -> dict:
+def results_for(opts: HilOptions, *, faults: str | os.PathLike | None = None, external: bool = False,
+                node_base: int = 0x100) -> dict:
     """{rule id: Result} of one session on the HIL transport ``opts`` (a ``HilOptions``)."""
     from tools.conformance.runner import check
     from tools.hil.device import HilUnavailable, socketcan_unavailable
@@ -56,7 +63,7 @@ def results_for(opts, *, faults=None, external: bool = False, node_base: int = 0
             raise HilUnavailable(reason)
         from driver.bus.transport import open_bus
 
-        def sock():
+        def sock() -> can.BusABC:
             return open_bus(None, interface="socketcan", channel=opts.socketcan_channel)
 
         results, _ = check(sock, "external" if external else "emulate", **kw)
@@ -70,17 +77,13 @@ def results_for(opts, *, faults=None, external: bool = False, node_base: int = 0
         try:
             args = ["--interface", "socketcand", "--port", str(hub.port), "--channel", hub.channel]
 
-            def bus():
+            def bus() -> can.BusABC:
                 return open_bus(None, interface="socketcand", port=hub.port, channel=hub.channel)
 
             results, _ = check(bus, "emulate-process", bus_args=args, **kw)
         finally:
             hub.stop()
     else:
-        import os
-
-        import can
-
         chan = opts.channel or f"conformance-{os.getpid()}"
         results, _ = check(lambda: can.Bus(interface="virtual", channel=chan), "emulate", **kw)
     return {r.rule: r for r in results}

@@ -35,7 +35,7 @@ class Rule:
     id: str
     section: str  # of docs/protocol.md
     title: str
-    check: Callable[[Link, dict], None]
+    check: Callable[[Link, Session], None]
 
 
 @dataclass

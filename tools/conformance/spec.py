@@ -8,6 +8,7 @@ codec or the emulator it also tests. The timing rules below are docs/protocol.md
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -52,7 +53,7 @@ class Protocol:
     def db(self) -> cantools.database.Database:
         return cantools.database.load_file(str(DBC_PATH))
 
-    def msg(self, name: str):
+    def msg(self, name: str) -> cantools.database.Message:
         return self.db.get_message_by_name(name)
 
     def can_id(self, name: str) -> int:
@@ -78,7 +79,7 @@ class Protocol:
             return None
         return m.decode(bytes(msg.data), decode_choices=False, scaling=True)
 
-    def brake_cmd(self, currents, counter: int, *, crc_ok: bool = True, dlc: int = 8,
+    def brake_cmd(self, currents: Sequence[float], counter: int, *, crc_ok: bool = True, dlc: int = 8,
                   raw: tuple[int, int, int] | None = None) -> can.Message:
         """A BRAKE_CMD frame; ``raw`` gives the current fields in bits (to go past the DBC's range)."""
         m = self.msg("BRAKE_CMD")

@@ -21,7 +21,7 @@ Every key is optional; a missing key keeps the paper's value. Use it with --devi
 on haptics daemon, sim, report, demo, replay and identify."""
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("device", help="device files: print the defaults or a file, check a file",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)

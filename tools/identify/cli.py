@@ -25,10 +25,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from estimator.params import DeviceParams
 from tools.identify.regress import UNITS, Fit, IdentifyError, identified_params, identify
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     from driver.bus.transport import parse_int
 
     p = sub.add_parser("identify", help="identify a device's masses, inertia and damping from a bus log",
@@ -65,7 +66,7 @@ def header(log: str, fit: Fit, prior_source: str, gravity: bool, argv: list[str]
     return "\n".join(lines)
 
 
-def format_fit(fit: Fit, prior) -> str:
+def format_fit(fit: Fit, prior: DeviceParams) -> str:
     pv = {"I_a": prior.I_a, "m": prior.m, "c_d": prior.c_d, "arm_moment": prior.arm_gravity_moment}
     lines = [f"{'parameter':<11} {'prior':>11} {'identified':>11} {'change':>8} {'std err':>9} "
              f"{'(Newey–West)':>12}  unit", "-" * 76]
