@@ -124,3 +124,12 @@ def test_report_with_a_device_file_runs_the_host_on_it(tmp_path, device_file) ->
                  "--device", str(device_file), "--json", str(out), "--quiet"]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["encoder_bits"] == 12 and row["plant_mismatch"] == {}  # the device's resolution; matched
+
+
+def test_haptics_sim_takes_its_node_base_from_the_device_file(device_file) -> None:
+    p = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--interface", "virtual", "--channel",
+                        "dv-sim", "--device", str(device_file), "--lockstep", "--lockstep-timeout", "0.001",
+                        "--duration", "0.02", "--status-every", "0"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "node base 0x230" in p.stdout and "k=20" in p.stdout
