@@ -250,7 +250,9 @@ def run(args: argparse.Namespace) -> int:
         n = r.counter.count if isinstance(r, CanRecorder) else r.count
         print(f"haptics daemon: CAN log {n} frames -> {args.log_can}", flush=True)
     if args.stats_json:
-        Path(args.stats_json).write_text(json.dumps(daemon.summary, indent=2, default=str) + "\n")
+        from tools.atomic import write_text
+
+        write_text(args.stats_json, json.dumps(daemon.summary, indent=2, default=str) + "\n")
     if daemon.writer.error is not None:
         print(f"haptics daemon: telemetry writer failed: {daemon.writer.error!r}", file=err)
         code = code or 1

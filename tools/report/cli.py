@@ -271,7 +271,9 @@ def run(args) -> int:
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(doc, indent=2) + "\n")
+        from tools.atomic import write_text
+
+        write_text(path, json.dumps(doc, indent=2) + "\n")  # whole or not at all
         print(f"wrote {path}")
     if args.markdown:
         from tools.markdown import MarkdownTargetError, write
