@@ -23,6 +23,10 @@ SUBCOMMANDS = {
     "demo": "tools.cli.demo",
     "known-edges": "tools.report.known_edges",
     "gains": "tools.report.gains",
+    "device": "tools.device.cli",
+    "replay": "tools.buslog.replay",
+    "identify": "tools.identify.cli",
+    "conformance": "tools.conformance.cli",
 }
 
 

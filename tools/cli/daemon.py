@@ -89,6 +89,8 @@ class LogProcess:
         self.count: int | None = None
 
     def start(self) -> None:
+        if self.proc is not None:  # started already (before the daemon joined the bus)
+            return
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, env=env)
@@ -134,6 +136,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         __doc__)
     p.add_argument("--config", metavar="FILE.toml",
                    help="daemon configuration (see driver/example_daemon.toml; default: all defaults)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="the device file: the host's model, encoder offsets, node base and resolution "
+                   "(docs/devices.md; replaces the config's device.file; default: the paper's device)")
     p.add_argument("--telemetry", metavar="PATH",
                    help="write telemetry to PATH (.npz or .csv); without it only the newest "
                         "[telemetry] keep rows (default 60000, 60 s at 1 kHz) are held in memory")
@@ -184,9 +189,10 @@ def _placed(cfg, args: argparse.Namespace) -> tuple[dict, str]:
 
 
 def _config(args: argparse.Namespace):
-    from driver.config import DaemonConfig, load_config
+    from driver.config import load_config, parse_config
 
-    cfg = load_config(args.config) if args.config else DaemonConfig()
+    device = getattr(args, "device", None)
+    cfg = load_config(args.config, device) if args.config else parse_config({}, "<defaults>", device)
     over, args.placement_line = _placed(cfg, args)
     if args.rt_priority is not None:
         over["rt_priority"] = args.rt_priority
@@ -204,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
     from driver.app.http import is_loopback
     from driver.app.shared import AppPort
     from driver.bus.transport import BusOpenError, bus_config, open_bus
-    from driver.client import FirmwareError, NodeMissingError
+    from driver.client import CommandConflictError, FirmwareError, NodeMissingError
     from driver.config import ConfigError
     from driver.daemon import Daemon
 
@@ -224,14 +230,13 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"haptics daemon: {e}", file=err)
         return 2
-    try:
-        bus = open_bus(args)
-    except BusOpenError as e:
-        print(f"haptics daemon: {e}", file=err)
-        return 2
-    recorders = []
+    recorders: list = []
+    bus = None
     port = None
     try:
+        # the recorder joins the bus before the daemon does: every frame the daemon can receive is in
+        # the log (haptics replay reproduces the daemon from it), not only those after the recorder's
+        # slower start-up
         if args.log_can:
             from tools.buslog.log import _writer
 
@@ -243,7 +248,10 @@ def run(args: argparse.Namespace) -> int:
             if iface == "virtual":  # in-process only: the recorder must live in this process
                 recorders.append(CanRecorder(open_bus(args), args.log_can))
             else:
-                recorders.append(LogProcess(_bus_argv(args), args.log_can))
+                rec = LogProcess(_bus_argv(args), args.log_can)
+                recorders.append(rec)
+                rec.start()
+        bus = open_bus(args)
         status = None if args.quiet else (lambda line: print(line, flush=True))
         port = AppPort(cfg.telemetry_capacity) if args.app_port else None
         daemon = Daemon(bus, cfg, telemetry=args.telemetry, recorders=recorders, status=status, owns_bus=True,
@@ -253,15 +261,18 @@ def run(args: argparse.Namespace) -> int:
             if loop_cpu is not None and hasattr(os, "sched_getaffinity") else None
         app = AppBridge(daemon, args.app_host, args.app_port, args.app_token,
                         cpus=app_cpus).start() if port else None
-    except (BusOpenError, ConfigError, ValueError, OSError) as e:  # AppConfigError is a ValueError
+    except (BusOpenError, ConfigError, ValueError, OSError, RuntimeError) as e:  # AppConfigError: ValueError
         if isinstance(e, AppConfigError):
             e = AppConfigError(f"{e} (--app-port 0 turns the endpoint off)")
         if port is not None:
             port.close()
         for r in recorders:
-            if isinstance(r, CanRecorder):
+            try:
                 r.stop()
-        bus.shutdown()
+            except Exception:  # noqa: BLE001 — the error to report is the first one
+                pass
+        if bus is not None:
+            bus.shutdown()
         print(f"haptics daemon: {e}", file=err)
         return 2
 
@@ -273,7 +284,8 @@ def run(args: argparse.Namespace) -> int:
     scene = cfg.scene["type"]
     if scene == "profile":
         scene += f" (scenario {cfg.scene['scenario']})"
-    print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}, observer {cfg.observer} "
+    dev = f", device {cfg.device.source}" if cfg.device is not None else ""
+    print(f"haptics daemon: {where}, node base 0x{cfg.node_base:03X}{dev}, observer {cfg.observer} "
           f"(gain {cfg.gain():g}), velocity {cfg.velocity_filter}, scene {scene}", flush=True)
     print(f"haptics daemon: {args.placement_line}", flush=True)
     if app is not None:
@@ -281,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
     code = 0
     try:
         daemon.run(n_cycles=args.cycles, duration=args.duration)
-    except (NodeMissingError, FirmwareError) as e:
+    except (NodeMissingError, FirmwareError, CommandConflictError) as e:
         print(f"haptics daemon: {e}", file=err)
         code = 1
     except Exception as e:  # the loop crashed: the brakes were zeroed by run()'s shutdown
@@ -294,6 +306,8 @@ def run(args: argparse.Namespace) -> int:
             app.stop()
         if port is not None:
             port.close()
+    if daemon.client.silent:  # refused: another host has the device, this daemon never commanded it
+        return code
     print("haptics daemon: stopped; brakes at zero current", flush=True)
     print(daemon.table(), flush=True)
     if args.telemetry:
@@ -303,7 +317,9 @@ def run(args: argparse.Namespace) -> int:
         n = r.counter.count if isinstance(r, CanRecorder) else r.count
         print(f"haptics daemon: CAN log {n} frames -> {args.log_can}", flush=True)
     if args.stats_json:
-        Path(args.stats_json).write_text(json.dumps(daemon.summary, indent=2, default=str) + "\n")
+        from tools.atomic import write_text
+
+        write_text(args.stats_json, json.dumps(daemon.summary, indent=2, default=str) + "\n")
     if daemon.writer.error is not None:
         print(f"haptics daemon: telemetry writer failed: {daemon.writer.error!r}", file=err)
         code = code or 1

@@ -21,6 +21,12 @@ the mean direction error no causal estimator can beat, from the samples after ea
 during which the encoder counts equal those of the world without the edge. Scenarios with
 brake hysteresis (S5, S6) get a second set of rows with the host's identified Preisach inverse
 (``"compensated": true``); the others run the host's linear brake model, as the paper.
+
+``--device FILE.toml`` is the host's model (a device file, estimator/device_file.py; default the
+paper's device). A scenario with ``plant = { ... }`` runs the truth on other parameters: its rows
+say so (``"plant_mismatch"``) and carry the matched-model run of the same device (the host given the
+truth's parameters: ``"matched_model"``, and ``"loss"``; tools/report/mismatch.py); ``--markdown``
+then writes the mismatch table.
 """
 
 from __future__ import annotations
@@ -33,12 +39,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from estimator.device_file import Device, DeviceFileError, load_device, mismatch
 from estimator.force_approx import output_error_pct
 from estimator.kinematics import WorkspaceError
 from estimator.metrics import table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
 from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
+from tools.report import mismatch as mm
 from tools.report.edge_bound import edge_bound
 from tools.report.rendering import rendering_gap_pct
 from tools.report.tables import format_oracles, format_side_by_side, format_table, markdown, oracles
@@ -61,9 +69,11 @@ def add_parser(sub) -> None:
     p.add_argument("--sensing", choices=SENSING_CHOICES, default="ideal",
                    help="ideal (true θ, θ̇), encoder_kalman (encoder counts + Kalman θ̇) or all "
                         "(both, side by side; default: ideal)")
-    p.add_argument("--encoder-bits", metavar="LIST", default="14",
+    p.add_argument("--encoder-bits", metavar="LIST", default=None,
                    help="encoder resolution(s) [bits/rev] for encoder sensing, comma-separated from "
-                        f"{','.join(map(str, ENCODER_BITS))} (default 14)")
+                        f"{','.join(map(str, ENCODER_BITS))} (default: the device's, 14)")
+    p.add_argument("--device", metavar="FILE.toml",
+                   help="the host's device file (default: the paper's device; `haptics device show`)")
     p.add_argument("--json", metavar="PATH", help="write the rows as JSON (the report contract)")
     p.add_argument("--markdown", metavar="PATH[#BLOCK]",
                    help="write the results as a markdown table (for the docs): a whole file, or the "
@@ -101,14 +111,16 @@ def select_sensing(args) -> list[Sensing]:
     if kind == "ideal":
         return out
     bits = []
-    for tok in str(getattr(args, "encoder_bits", "14")).split(","):
+    given = getattr(args, "encoder_bits", None)
+    for tok in str(given if given is not None else getattr(args, "device_bits", 14)).split(","):
         try:
             b = int(tok.strip())
         except ValueError:
             b = None
-        if b not in ENCODER_BITS:
+        allowed = dict.fromkeys((*ENCODER_BITS, getattr(args, "device_bits", 14)))
+        if b not in allowed:
             raise ScenarioError(f"--encoder-bits: {tok.strip()!r} is not one of "
-                                f"{', '.join(map(str, ENCODER_BITS))}")
+                                f"{', '.join(map(str, allowed))}")
         bits.append(b)
     return out + [Sensing("encoder_kalman", b) for b in dict.fromkeys(bits)]
 
@@ -149,11 +161,17 @@ def row_for(res: RunResult) -> dict:
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in METRIC_KEYS}
     row["edge_bound"] = edge_bound(res)
+    row["plant_mismatch"] = mismatch(res.params, res.plant) if res.params is not None else {}
     return row
 
 
 def run(args) -> int:
     try:
+        try:
+            device = load_device(args.device) if getattr(args, "device", None) else Device()
+        except DeviceFileError as err:
+            raise ScenarioError(str(err)) from None
+        args.device_bits = device.params.encoder_bits
         scenarios = select_scenarios(args)
         estimators = [e.strip() for e in args.estimators.split(",") if e.strip()]
         bad = [e for e in estimators if e not in ESTIMATORS]
@@ -171,7 +189,10 @@ def run(args) -> int:
         print(f"haptics report: error: {err}", file=sys.stderr)
         return 2
     runs = [(scn, comp) for scn in scenarios for comp in ((False, True) if scn.hysteresis else (False,))]
-    total = sum(int(round(scn.duration / scn.dt)) for scn, _ in runs) * len(estimators) * len(sensings)
+    mismatched = any(mm.has_plant(scn) for scn in scenarios)
+    # a mismatched scenario runs twice: the host on its own model, then on the truth's (matched)
+    samples = sum(int(round(scn.duration / scn.dt)) * (2 if mm.has_plant(scn) else 1) for scn, _ in runs)
+    total = samples * len(estimators) * len(sensings)
     bar = tqdm(total=total, unit="sample", unit_scale=True, disable=args.quiet, file=sys.stderr,
                desc="simulating")
     rows, results, sim_time = [], {}, 0.0
@@ -182,7 +203,7 @@ def run(args) -> int:
         for scn, comp in runs:
             if comp and ident is None:
                 bar.set_postfix_str("identifying the host's brake model")
-                ident = identified_host_model(scenario_params(scn))[1]
+                ident = identified_host_model(scenario_params(scn, device.params))[1]
             for est in estimators:
                 bar.set_postfix_str(f"S{scn.id} {est}{' compensated' if comp else ''}{tag}")
                 done = [0]
@@ -192,14 +213,22 @@ def run(args) -> int:
                     done[0] = k
 
                 try:
-                    res = run_scenario(scn, est, progress=progress, compensated=comp, sensing=sen)
-                except WorkspaceError as err:
+                    res = run_scenario(scn, est, params=scenario_params(scn, device.params),
+                                       progress=progress, compensated=comp, sensing=sen)
+                    row = row_for(res)
+                    if row["plant_mismatch"]:  # the same device, the host knowing it: what is lost
+                        done[0] = 0
+                        base = run_scenario(scn, est, params=res.plant, plant_params=res.plant,
+                                            progress=progress, compensated=comp, sensing=sen)
+                        mm.attach(row, row_for(base))
+                        sim_time += scn.duration
+                except (WorkspaceError, DeviceFileError) as err:
                     bar.close()
                     print(f"haptics report: scenario {scn.id} ({est}{tag}) failed: {err}", file=sys.stderr)
                     return 1
-                results.setdefault((scn.id, sen), []).append(res)
-                rows.append(row_for(res))
                 sim_time += scn.duration
+                results.setdefault((scn.id, sen), []).append(res)
+                rows.append(row)
     wall_sim = time.perf_counter() - wall0
     bar.close()
     wall = wall_sim
@@ -211,6 +240,10 @@ def run(args) -> int:
     if len(sensings) > 1:
         print("\nmean direction error [deg] and mean magnitude error [%] per sensing, and the paper's")
         print(format_side_by_side(rows, sensings))
+    if mismatched:
+        print("\nmodel mismatch (the truth's parameters ≠ the host's; matched: the same device with the "
+              "host given the truth's parameters)")
+        print(mm.format_text(rows))
     tail = (f"true force = hand force on the handle (profile + hand impedance); simulated "
             f"{sim_time:.1f} s in {wall:.1f} s ({sim_time / wall:.1f}× real time)")
     if [s.kind for s in sensings] == ["ideal"]:
@@ -241,13 +274,17 @@ def run(args) -> int:
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(doc, indent=2) + "\n")
+        from tools.atomic import write_text
+
+        write_text(path, json.dumps(doc, indent=2) + "\n")  # whole or not at all
         print(f"wrote {path}")
     if args.markdown:
         from tools.markdown import MarkdownTargetError, write
 
         try:
-            print(f"wrote {write(args.markdown, markdown(rows, sensings, getattr(args, 'argv', None)))}")
+            argv = getattr(args, "argv", None)
+            text = mm.markdown(rows, argv) if mismatched else markdown(rows, sensings, argv)
+            print(f"wrote {write(args.markdown, text)}")
         except MarkdownTargetError as err:
             print(f"haptics report: error: {err}", file=sys.stderr)
             return 2
