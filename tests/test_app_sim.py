@@ -62,7 +62,8 @@ def sim_and_daemon(tmp_path):
                           "--status-every", "0", "--stats-json", str(stats))
         procs.append(daemon)
         lines: list[str] = []
-        threading.Thread(target=lambda: lines.extend(daemon.stdout), daemon=True).start()  # type: ignore[arg-type]
+        reader = threading.Thread(target=lambda: lines.extend(daemon.stdout), daemon=True)  # type: ignore[arg-type]
+        reader.start()
         while not any("apps at" in x for x in lines):
             assert daemon.poll() is None and time.monotonic() < end, "".join(lines)
             time.sleep(0.05)
@@ -70,8 +71,13 @@ def sim_and_daemon(tmp_path):
 
         def finish() -> dict:
             """SIGTERM the daemon (exit 0 expected); its exit statistics."""
-            _stop(daemon)
+            daemon.terminate()
+            daemon.wait(20)
+            reader.join(10)
             assert daemon.returncode == 0, "".join(lines)
+            # the endpoint's process shares the daemon's stderr: its exit must be quiet too (it once
+            # printed SharedMemory.__del__'s BufferError)
+            assert not any("Traceback" in x or "Exception ignored" in x for x in lines), "".join(lines)
             return json.loads(stats.read_text())
 
         yield f"ws://127.0.0.1:{app_port}/ws", finish

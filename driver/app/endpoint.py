@@ -140,9 +140,12 @@ async def _main(cfg: dict) -> None:
 
     block = Block.attach(cfg["shm"], cfg["capacity"], cfg["width"])
     link = Link(block, cfg["fields"], cfg["device"], cfg["ctrl_fd"], cfg["wake_fd"])
-    server = AppServer(link, cfg["host"], cfg["port"], cfg.get("token"), **cfg.get("server", {}))
-    await link.start(server.on_wake)
-    await server.serve(lambda port: print(f"listening {port}", flush=True), link.closed)
+    try:
+        server = AppServer(link, cfg["host"], cfg["port"], cfg.get("token"), **cfg.get("server", {}))
+        await link.start(server.on_wake)
+        await server.serve(lambda port: print(f"listening {port}", flush=True), link.closed)
+    finally:
+        block.close()  # the daemon owns (and unlinks) the block; this only unmaps it, quietly
 
 
 def main() -> int:

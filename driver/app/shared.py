@@ -74,7 +74,9 @@ class Block:
         try:
             self.shm.close()
         except BufferError:
-            pass  # a view still alive somewhere: the mapping goes with the process
+            # a view still alive somewhere (a telemetry array handed out): the mapping goes when the
+            # last view does; drop our handle so SharedMemory.__del__ does not retry (and print) at exit
+            self.shm._mmap = None  # type: ignore[attr-defined]
         if self.owner:
             try:
                 self.shm.unlink()
