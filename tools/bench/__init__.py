@@ -28,6 +28,7 @@ BENCHES = {
     "loop": ("tools.bench.loop:run", "control daemon in real time vs the emulator in another process"),
     "faults": ("tools.bench.faults:run", "fault campaign: loss, duplicates, delays, SIGKILL, reboot, fuzz"),
     "app": ("tools.bench.app:run", "the loop with and without an app at 1000 Hz (paired), app round trip"),
+    "memory": ("tools.bench.memory:run", "daemon RSS at 1 and 10 min, with/without telemetry and an app"),
 }
 
 
