@@ -59,7 +59,7 @@ def rss_kb(pid: int) -> int:
 def _app_client(port: int, stop: threading.Event, counts: dict) -> None:
     from websockets.sync.client import connect
 
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 180  # a loaded machine takes a while to start four daemons
     while not stop.is_set():
         try:
             ws = connect(f"ws://127.0.0.1:{port}/ws", open_timeout=2)
@@ -85,14 +85,13 @@ def _app_client(port: int, stop: threading.Event, counts: dict) -> None:
                 last = now
 
 
-def _start(name: str, hub: int, app: int, telemetry: Path | None, duration: float) -> dict:
+def _start(name: str, hub: int, app: int, telemetry: Path | None) -> dict:
     haptics = [sys.executable, "-m", "tools.cli"]
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
     sim = subprocess.Popen(haptics + ["sim", "--start-hub", "--port", str(hub), "--scenario", "3", "--truth",
                                       "--placement", "off"], **quiet)
     time.sleep(2.0)
-    cmd = haptics + ["daemon", "--port", str(hub), "--placement", "off", "--quiet",
-                     "--duration", str(duration), "--app-port", str(app)]
+    cmd = haptics + ["daemon", "--port", str(hub), "--placement", "off", "--quiet", "--app-port", str(app)]
     if telemetry is not None:
         cmd += ["--telemetry", str(telemetry)]
     daemon = subprocess.Popen(cmd, **quiet)
@@ -112,7 +111,7 @@ def run(args: argparse.Namespace) -> dict:
     for i, name in enumerate(names):
         tel, app = VARIANTS[name]
         app_port = args.port_base + 50 + i
-        r = _start(name, args.port_base + i, app_port, tmp / f"{i}.npz" if tel else None, args.duration)
+        r = _start(name, args.port_base + i, app_port, tmp / f"{i}.npz" if tel else None)
         r["counts"] = {}
         if app:
             t = threading.Thread(target=_app_client, args=(app_port, stop, r["counts"]), daemon=True)
@@ -121,8 +120,8 @@ def run(args: argparse.Namespace) -> dict:
         runs.append(r)
     t0 = time.monotonic()
     try:
-        while any(r["daemon"].poll() is None for r in runs):
-            now = time.monotonic() - t0
+        while (now := time.monotonic() - t0) <= args.duration + 0.5 * args.every:
+            # sampled while the daemons run (they stop only after): the end sample is a running one
             for r in runs:
                 if r["daemon"].poll() is None:
                     r["samples"].append((round(now, 1), rss_kb(r["daemon"].pid)))
@@ -148,7 +147,9 @@ def run(args: argparse.Namespace) -> dict:
              "samples_kb": s, "daemon_exit": r["daemon"].returncode, **r["counts"]}
         if early and end:
             v["growth_mb"] = round((end - early) / 1024, 2)
-            v["bounded"] = v["growth_mb"] <= TARGET_MB and s[-1][0] >= 0.9 * args.duration
+            v["bounded"] = (v["growth_mb"] <= TARGET_MB and s[-1][0] >= 0.9 * args.duration
+                            and r["daemon"].returncode == 0 and (not VARIANTS[r["name"]][1]
+                                                                  or r["counts"].get("states", 0) > 0))
         if err:
             v["daemon_stderr_tail"] = err[-3:]
         out["variants"][r["name"]] = v
