@@ -93,3 +93,48 @@ def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) 
     assert all(c.currents == (0.0, 0.0, 0.0) for c in cmds[-3:])
     assert any(max(c.currents) > 0 for c in cmds)  # it did control before
     assert sum(m.arbitration_id == IDS.encoder for m in frames) >= summary["cycles"]
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            out.update(int(c) for c in f.read().split())
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
+def test_a_daemon_killed_outright_takes_its_recorder_with_it(tmp_path) -> None:
+    """SIGKILL gives the daemon no chance to stop its --log-can recorder: the recorder must not run
+    on as an orphan (it did, holding the bus and the file, until the machine was rebooted)."""
+    log = tmp_path / "bus.blf"
+    hub = Hub(port=0).start()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "daemon", "--port", str(hub.port), "--log-can", str(log),
+         "--app-port", "0", "--status-every", "0"],
+        cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Lines(proc.stdout)
+    out.start()
+    try:
+        out.wait_for("haptics daemon: socketcand", timeout=60)  # the recorder is up before this line
+        kids = _children(proc.pid)
+        assert kids, "the daemon has no recorder process"
+        proc.kill()
+        proc.wait(timeout=10)
+        end = time.monotonic() + 15
+        while any(_alive(k) for k in kids) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert not any(_alive(k) for k in kids), f"the recorder outlived its daemon: {kids}"
+        assert log.exists() and log.stat().st_size > 0  # it closed its file on the SIGTERM it got
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        hub.stop()

@@ -37,6 +37,21 @@ def set_timer_slack(ns: int = 1) -> bool:
         return False
 
 
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent: int, sig: int = 15) -> None:
+    """In a child before exec (``preexec_fn``): get ``sig`` (SIGTERM: a logger flushes and closes)
+    when the parent dies, even by SIGKILL, instead of running on as an orphan. Linux only; a no-op
+    elsewhere. ``parent``: the parent's pid, to catch a parent that died before the call."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:
+        os.kill(os.getpid(), sig)
+
+
 @dataclass
 class RtState:
     """What :func:`apply` did, so :func:`restore` can undo it; ``warnings`` are the refusals."""

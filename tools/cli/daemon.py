@@ -92,8 +92,12 @@ class LogProcess:
         if self.proc is not None:  # started already (before the daemon joined the bus)
             return
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        from driver.bus.rt import die_with_parent
+
+        me = os.getpid()  # a daemon killed outright must not leave its recorder running for ever
         self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=env)
+                                     stderr=subprocess.STDOUT, text=True, env=env,
+                                     preexec_fn=lambda: die_with_parent(me))
         assert self.proc.stdout is not None
         first = self.proc.stdout.readline()  # "recording ..." once its bus is open
         if "recording" not in first:
