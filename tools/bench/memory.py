@@ -147,6 +147,8 @@ def run(args: argparse.Namespace) -> dict:
              "samples_kb": s, "daemon_exit": r["daemon"].returncode, **r["counts"]}
         if early and end:
             v["growth_mb"] = round((end - early) / 1024, 2)
+            half = next((kb for t, kb in s if t >= args.duration / 2), end)
+            v["growth_last_half_mb"] = round((end - half) / 1024, 2)  # a warm-up ends, a leak does not
             v["bounded"] = (v["growth_mb"] <= TARGET_MB and s[-1][0] >= 0.9 * args.duration
                             and r["daemon"].returncode == 0 and (not VARIANTS[r["name"]][1]
                                                                   or r["counts"].get("states", 0) > 0))
@@ -161,8 +163,8 @@ def run(args: argparse.Namespace) -> dict:
 def markdown_run(result: dict) -> str:
     from tools.markdown import table
 
-    rows = [(name, v.get("rss_early_mb"), v.get("rss_end_mb"), v.get("growth_mb"), v.get("bounded"))
-            for name, v in result["variants"].items()]
+    rows = [(name, v.get("rss_early_mb"), v.get("rss_end_mb"), v.get("growth_mb"), v.get("growth_last_half_mb"),
+             v.get("bounded")) for name, v in result["variants"].items()]
     return table(["variant", f"RSS at {result['early_s']:g} s [MB]",
-                  f"RSS at {result['duration_s']:g} s [MB]", "growth [MB]",
+                  f"RSS at {result['duration_s']:g} s [MB]", "growth [MB]", "of it in the last half [MB]",
                   f"≤ {result['target_growth_mb']:g} MB"], rows)
