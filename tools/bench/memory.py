@@ -163,8 +163,8 @@ def run(args: argparse.Namespace) -> dict:
 def markdown_run(result: dict) -> str:
     from tools.markdown import table
 
-    rows = [(name, v.get("rss_early_mb"), v.get("rss_end_mb"), v.get("growth_mb"), v.get("growth_last_half_mb"),
-             v.get("bounded")) for name, v in result["variants"].items()]
+    keys = ("rss_early_mb", "rss_end_mb", "growth_mb", "growth_last_half_mb", "bounded")
+    rows = [(name, *(v.get(k) for k in keys)) for name, v in result["variants"].items()]
     return table(["variant", f"RSS at {result['early_s']:g} s [MB]",
                   f"RSS at {result['duration_s']:g} s [MB]", "growth [MB]", "of it in the last half [MB]",
                   f"≤ {result['target_growth_mb']:g} MB"], rows)
