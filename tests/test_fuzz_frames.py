@@ -14,18 +14,13 @@ from hypothesis import strategies as st
 from driver.protocol import NodeIds
 from firmware_sim.brake_node import REASONS, BrakeNode
 
+# the conformance kit's bit-by-bit CRC: written from the standard, not from the codec's table
+from tools.conformance.spec import crc8_j1850 as crc8_ref
+
 IDS = NodeIds(0x100)
 RAW_MAX = 20000  # 2 A / 0.1 mA
 LSB = 1e-4  # A
 
-
-def crc8_ref(data: bytes) -> int:
-    crc = 0xFF
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 def test_reference_crc_check_value() -> None:

@@ -101,14 +101,20 @@ def test_a_second_daemon_refuses_and_the_first_keeps_control_in_lockstep() -> No
     _keeps_its_numbers(first, dev.scenario)
 
 
-def test_a_running_daemon_that_sees_another_sender_stops_with_the_brakes_at_zero() -> None:
-    chan = f"rogue-{os.getpid()}"
-    dev = HilDevice(HilOptions(interface="virtual", channel=chan, timeout=30.0), 3, sensing=SENSING,
+def _running(chan: str, scenario: int):
+    """A lockstep device and the first daemon controlling it in a thread: (dev, daemon, thread, out)."""
+    dev = HilDevice(HilOptions(interface="virtual", channel=chan, timeout=30.0), scenario, sensing=SENSING,
                     client=False)
     dev.open()
     daemon, _ = _first(dev)
     dev.start()
     th, out = _run_in_thread(daemon, 5 * N)
+    return dev, daemon, th, out
+
+
+def test_a_running_daemon_that_sees_another_sender_stops_with_the_brakes_at_zero() -> None:
+    chan = f"rogue-{os.getpid()}"
+    dev, daemon, th, out = _running(chan, 3)
     rogue = can.Bus(interface="virtual", channel=chan)
     try:
         _wait_cycles(daemon, 300)
@@ -129,12 +135,7 @@ def test_a_running_daemon_that_sees_another_sender_stops_with_the_brakes_at_zero
 
 def test_the_node_s_conflict_report_stops_a_daemon_that_cannot_see_the_other_sender() -> None:
     chan = f"report-{os.getpid()}"
-    dev = HilDevice(HilOptions(interface="virtual", channel=chan, timeout=30.0), 1, sensing=SENSING,
-                    client=False)
-    dev.open()
-    daemon, _ = _first(dev)
-    dev.start()
-    th, out = _run_in_thread(daemon, 5 * N)
+    dev, daemon, th, out = _running(chan, 1)
     node = can.Bus(interface="virtual", channel=chan)
     try:
         _wait_cycles(daemon, 300)
