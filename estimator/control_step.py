@@ -32,7 +32,15 @@ from . import mat3
 from .dynamics import Dynamics
 from .force_approx import STILL_EPS
 from .kinematics import Kinematics, WorkspaceError
-from .observers import BrakeAwareEstimator, DirectionDoubt, JointStateEstimator, Observer, StillJointGuard
+from .observers import (
+    BothBrakeInputs,
+    BrakeAwareEstimator,
+    DirectionDoubt,
+    ForceConfidence,
+    JointStateEstimator,
+    Observer,
+    StillJointGuard,
+)
 from .params import HOME, DeviceParams
 
 ZERO3 = mat3.ZERO3
@@ -49,8 +57,10 @@ class StepState(NamedTuple):
     x: mat3.Vec3  # last pose [m]
     xdot: mat3.Vec3  # last task velocity [m/s] (FK warm start x + ẋ dt)
     obs: tuple  # observer state
-    tau_applied: mat3.Vec3  # brake torque the host commanded for the interval now ending [N·m]
-    # (signed as the host expects it to act; magnitudes for an observer with brakes_in_model)
+    tau_applied: tuple  # brake torque the host commanded for the interval now ending [N·m]
+    # (signed as the host expects it to act; magnitudes for an observer with brakes_in_model, and
+    # for one that takes both (``observers.BothBrakeInputs``) the magnitudes then the signed
+    # torques: 6 floats)
     vel: tuple | None  # velocity-filter state
     t: float
     brake: object = None  # brake-map state (hysteresis inverse)
@@ -73,6 +83,10 @@ class Telemetry(NamedTuple):
     singularity: float
     F_disp: mat3.Vec3 = ZERO3  # device force the command displays, Jᵀ τ_cmd [N]
     F_disp_alt: mat3.Vec3 | None = None  # the same with the other user-force input [N]
+    #: std of each F̂ component [N], from an estimator that says (``observers.ForceConfidence``)
+    F_hat_std: mat3.Vec3 | None = None
+    #: joints the still-joint guard took as held this cycle (None: no controller, no guard)
+    held: tuple[bool, bool, bool] | None = None
 
 
 #: controller(terms, F_user, F_d, tau_user, S) -> signed brake torque (estimator.force_approx)
@@ -137,6 +151,12 @@ class ControlStep:
         #: it signs the brake torques itself (``jkf_brake``): it is given their magnitudes (and
         #: tells the guard which joints it takes as held)
         self.brakes_in_model = isinstance(observer, BrakeAwareEstimator)
+        #: ... and also the signed torques the host expects, for its modes that do not sign them
+        #: (``auto``): 6 floats
+        self._both = self.brakes_in_model and isinstance(observer, BothBrakeInputs) and (
+            observer.brake_input == "both")
+        #: force_std(state, J, held, tau_a) -> std of each F̂ component (``auto``)
+        self._force_std = observer.force_std if isinstance(observer, ForceConfidence) else None
         if self.joint_state and velocity is not None:
             raise ValueError("a joint-state estimator (with rate()) needs no velocity filter")
         self.estimator = observer
@@ -214,10 +234,22 @@ class ControlStep:
             brake, current = self.brake_map.step(state.brake, mag)
             mag = self.brake_map.torque(brake)
             tau_applied = mag if self.brakes_in_model else self._expected_torque(mag, qd, tau_cmd)
+            if self._both:
+                tau_applied = (*mag, *self._expected_torque(mag, qd, tau_cmd))
         elif self.brakes_in_model:
             tau_applied = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
+            if self._both:
+                tau_applied = (*tau_applied, *tau_cmd)
         sing = self.kin.singularity_flat(J, terms.Jinv)
-        tel = Telemetry(meas.t, meas.theta, qd, x, tau_hat, F_hat, F_d, tau_cmd, sing, F_disp, F_alt)
+        held = std = None
+        guarded = self.observer is not self.estimator
+        if guarded:
+            sf = obs.still_for
+            held = (sf[0] > 0, sf[1] > 0, sf[2] > 0)
+        if self._force_std is not None:
+            std = self._force_std(obs.inner if guarded else obs, J, held, state.tau_applied)
+        tel = Telemetry(meas.t, meas.theta, qd, x, tau_hat, F_hat, F_d, tau_cmd, sing, F_disp, F_alt,
+                        std, held)
         new = StepState(x, xdot, obs, tau_applied, vel, meas.t, brake)
         return new, Command(tau_cmd, current), tel
 

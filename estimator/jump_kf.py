@@ -239,6 +239,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
                 Pp[i, j] += acc
     S = Pp[0:3, 0:3] + R
     Si = _inv3(S)
+    detS = mat3.det(_t9(S))
     K = np.empty((n, 3))
     for i in range(n):
         for j in range(3):
@@ -325,7 +326,13 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
         age2[:] = -1
         jumped = True
     tau = B @ zn[6:9]
-    return zn, Pn, Phi2, J2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2])
+    # log N(r; 0, S) of this sample's innovation (before any correction) and the largest GLR
+    # statistic (2 log of the likelihood ratio of a change): the mode likelihood of an
+    # interacting-multiple-model bank (estimator.imm)
+    loglik = -0.5 * (r[0] * Sir[0] + r[1] * Sir[1] + r[2] * Sir[2] + math.log(detS)
+                     + 3.0 * math.log(2.0 * math.pi))
+    return (zn, Pn, Phi2, J2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2]), loglik, best,
+            (r[0], r[1], r[2]), _t9(S))
 
 
 #: jkf_brake: a joint counts as held when its brake torque's variance exceeds this fraction of u²
@@ -414,7 +421,7 @@ class JumpKF:
 
     def step(self, state: JumpKFState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[JumpKFState, mat3.Vec3]:
-        z, P, Phi, J, b, C, age, jumped, tau = _kernel(
+        z, P, Phi, J, b, C, age, jumped, tau, _, _, _, _ = _kernel(
             state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
             _vec(terms.theta), _mat(terms.M), _mat(terms.Jinv), self._task, _vec(terms.Cqd),
             _vec(terms.G), _vec(tau_a), self.c_d, dt, self.Q, self.R, self.threshold,

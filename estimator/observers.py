@@ -72,6 +72,25 @@ class BrakeAwareEstimator(Protocol):
     def held(self, state: tuple, tau_a: mat3.Vec3) -> tuple[bool, bool, bool]: ...
 
 
+@runtime_checkable
+class BothBrakeInputs(Protocol):
+    """A brake-aware estimator with ``brake_input == "both"`` (``auto``): ControlStep gives it the
+    brake magnitudes followed by the signed torques the host expects (6 floats), for its parts
+    that do not sign the brakes themselves."""
+
+    brake_input: str
+
+
+@runtime_checkable
+class ForceConfidence(Protocol):
+    """Says how sure it is (``auto``): ``force_std(state, J, held, tau_a)`` is the standard deviation
+    of each component of F̂ [N] at the pose's Jacobian ``J`` (flat), with the joints the still-joint
+    guard took as ``held`` (or None) and the brake input ``tau_a`` of the cycle."""
+
+    def force_std(self, state: tuple, J: mat3.Mat3, held: tuple[bool, bool, bool] | None = None,
+                  tau_a: tuple | None = None) -> mat3.Vec3: ...
+
+
 class NDOState(NamedTuple):
     z: mat3.Vec3
 
@@ -261,7 +280,8 @@ class StillJointGuard:
         own = self._held(state.inner, tau_a) if self._held is not None else None
         still = (list(own) if own is not None else
                  [abs(qd[i]) <= self.eps and tau_a[i] != 0.0 for i in range(3)])
-        fed = tuple(0.0 if still[i] else tau_a[i] for i in range(3))
+        # (a 6-tuple for an estimator that takes both the magnitudes and the signed torques)
+        fed = tuple(0.0 if still[i % 3] else v for i, v in enumerate(tau_a))
         inner, s = self.inner.step(state.inner, terms, fed, dt)
         out, hist, count = [], [], []
         w = self.window

@@ -13,7 +13,10 @@ Two kinds (``estimator.observers``):
   bits). ``ndo`` is the paper-like gain and keeps it for every sensing;
 * the **joint-state estimators** of ``estimator.jump_kf`` (``jkf``, ``jkf_rate``, ``jkf_brake``),
   which estimate θ̇ from the angles themselves (no velocity filter) and have a fixed noise rule
-  for the encoder resolution instead of a gain.
+  for the encoder resolution instead of a gain;
+* ``auto`` (``estimator.imm``): those three rules as the modes of one Interacting Multiple Model
+  filter, one fixed configuration for every task (the default of the daemon, the demo and the HIL
+  plugin); it also says how sure it is (``F_hat_std``, ``held``).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from .imm import AutoIMM
 from .jump_kf import JumpKF
 from .observers import NDO, MomentumLeadObserver, MomentumObserver, Observer
 from .params import DeviceParams
@@ -65,6 +69,9 @@ def _rule(name: str, summary: str, factory: Callable[..., JumpKF]) -> EstimatorS
 
 
 ESTIMATORS: dict[str, EstimatorSpec] = {spec.name: spec for spec in (
+    EstimatorSpec("auto", "IMM over jkf, jkf_rate and jkf_brake, one configuration for every task; "
+                  "reports F_hat_std and held joints", lambda p, bits, dt, gain: AutoIMM(p.c_d, bits, dt),
+                  joint_state=True),
     EstimatorSpec("ndo", "the paper's nonlinear disturbance observer, paper-like gain c [kg·m²/s]",
                   lambda p, bits, dt, gain: NDO(gain), "ndo_gain"),
     EstimatorSpec("ndo_best", "the same NDO with the fastest gain that keeps its error pole at 5/dt",

@@ -71,6 +71,8 @@ class RunResult:
     sensing: Sensing = Sensing()
     theta_dot_hat: np.ndarray | None = None  # the rate the host used (= theta_dot when ideal)
     u_brake: np.ndarray | None = None  # brake torque magnitudes the plant received [N·m] (0: free)
+    F_hat_std: np.ndarray | None = None  # std of each F̂ component [N], from an estimator that says
+    held: np.ndarray | None = None  # joints the still-joint guard took as held (bool), if guarded
 
     @property
     def realtime_factor(self) -> float:
@@ -122,7 +124,10 @@ def run_scenario(
     user_force: str = "observer",
     compensated: bool = False,
     sensing: Sensing | None = None,
+    record: Callable[[object, object], None] | None = None,
 ) -> RunResult:
+    """One scenario, sample by sample (module docstring). ``record(state, telemetry)``, if given,
+    is called after every ControlStep (e.g. to log an estimator's internals)."""
     params = params or scenario_params(scn)
     sensing = sensing or Sensing()
     obs = observer or observer_for(scn, estimator, params, 24 if sensing.ideal else sensing.encoder_bits)
@@ -144,6 +149,8 @@ def run_scenario(
 
     rows: list[tuple] = []
     append = rows.append
+    stds: list = []
+    helds: list = []
     theta, qd = plant.joint_state()
     meas0 = Measurement(0.0, theta, qd) if read is None else Measurement(0.0, read(theta))
     state = step.initial_state(meas0, scn.start)
@@ -160,6 +167,12 @@ def run_scenario(
         else:  # encoder counts only: no true θ̇ on the host side
             meas = Measurement(t, read(theta), None, F_true)
         state, cmd, tel = step.step(state, meas, desired(t))
+        if tel.F_hat_std is not None:
+            stds.append(tel.F_hat_std)
+        if tel.held is not None:
+            helds.append(tel.held)
+        if record is not None:
+            record(state, tel)
         tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
         if brake is not None:
             u = brake.step(cmd.current, dt)
@@ -169,7 +182,7 @@ def run_scenario(
             plant.step(dt, op)
         F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
         append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
-                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
+                state.tau_applied[:3], plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
@@ -178,4 +191,6 @@ def run_scenario(
     arr = np.array(rows, dtype=float)  # (n, len(KEYS), 3)
     out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
     return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
-                     user_force=user_force, compensated=compensated, sensing=sensing, **out)
+                     user_force=user_force, compensated=compensated, sensing=sensing,
+                     F_hat_std=np.array(stds, dtype=float) if len(stds) == n else None,
+                     held=np.array(helds, dtype=bool) if len(helds) == n else None, **out)

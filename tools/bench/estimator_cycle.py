@@ -5,8 +5,9 @@ On quantised S1 angles (``--bits``, default 14): the estimator's own step (``jkf
 model terms, estimator — beside the same cycle with the Kalman velocity filter and the momentum
 observer. ``jkf_brake`` runs as the daemon runs it, behind the still-joint guard with the
 force-approximation controller and the linear brake map (its held-joint test is part of its step;
-the whole cycle then includes the controller). The
-estimator's budget is p99 ≤ 100 µs per cycle (it runs inside the daemon's 1 kHz loop).
+the whole cycle then includes the controller), and so does ``auto`` (estimator/imm.py: the three
+rules as the modes of one IMM filter, in one compiled call). The estimator's budget is p99 ≤ 100 µs
+per cycle (it runs inside the daemon's 1 kHz loop).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from estimator.sensing import Sensing
 from tools.bench.kalman import _percentiles
 
 BUDGET_P99_US = 100.0
+#: run as the daemon runs them with brakes: behind the still-joint guard, with the controller
+BRAKED = ("jkf_brake", "auto")
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
@@ -62,7 +65,7 @@ def run(args) -> dict:
     th = [read(tuple(res.theta[k % len(res.theta)])) for k in range(steps + 1)]
     out: dict = {"steps": steps, "encoder_bits": sensing.encoder_bits, "budget_p99_us": BUDGET_P99_US,
                  "cost_us": {}}
-    cases = {name: build_step(params, name, dt=dt, bits=sensing.encoder_bits, controlled=name == "jkf_brake")
+    cases = {name: build_step(params, name, dt=dt, bits=sensing.encoder_bits, controlled=name in BRAKED)
              for name in JOINT_STATE}
     cases["kalman_velocity+momentum"] = build_step(params, "momentum", dt=dt, gain=5000.0,
                                                    velocity=sensing.velocity_filter(dt))
@@ -70,5 +73,5 @@ def run(args) -> dict:
         whole, own = _cycle(step, th, dt)
         out["cost_us"][name] = {"estimator": _percentiles(own), "control_step": _percentiles(whole)}
     out["within_budget"] = all(c["estimator"]["p99"] <= BUDGET_P99_US
-                               for n, c in out["cost_us"].items() if n.startswith("jkf"))
+                               for n, c in out["cost_us"].items() if n in JOINT_STATE)
     return out

@@ -1,0 +1,1 @@
+"""Tuning tools for the estimators (``python -m tools.tune.auto``)."""
