@@ -374,7 +374,9 @@ class Daemon:
         self._row = self._write_row(
             t=meas.t, k=client.k, counter=counter, flags=flags, theta=th, theta_dot=qd, x=x, xdot=xd,
             F_hat=fh, F_d=fd, tau_cmd=tau, F_rendered=fr, current=cur, F_true=self._truth_row(counter),
-            compute_us=c * 1e-3, period_us=(arrival - self._prev_arrival) * 1e-3 if delta == 1 else np.nan)
+            compute_us=c * 1e-3, period_us=(arrival - self._prev_arrival) * 1e-3 if delta == 1 else np.nan,
+            F_hat_std=_NAN3 if tel is None or tel.F_hat_std is None else tel.F_hat_std,
+            held=_NAN3 if tel is None or tel.held is None else tel.held)
         self._prev_arrival = arrival
         self._row_counter = counter
         self._last_fresh = arrival

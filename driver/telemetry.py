@@ -34,6 +34,9 @@ FIELDS: tuple[tuple[str, int], ...] = (
     ("t", 1), ("k", 1), ("counter", 1), ("flags", 1),
     ("theta", 3), ("theta_dot", 3), ("x", 3), ("xdot", 3), ("F_hat", 3), ("F_d", 3), ("tau_cmd", 3),
     ("F_rendered", 3), ("current", 3), ("F_true", 3), ("compute_us", 1), ("period_us", 1),
+    # how sure the estimator is (``auto``; NaN from one that does not say): the std of each F̂
+    # component [N], and the joints the still-joint guard took as held (1/0; NaN: no guard)
+    ("F_hat_std", 3), ("held", 3),
 )
 #: ``flags`` column bits: the node was booting; the loop state was (re)initialised at this sample;
 #: the ControlStep failed at this sample (zero current was sent); the node flagged the reading as a
@@ -41,7 +44,7 @@ FIELDS: tuple[tuple[str, int], ...] = (
 #: desired force was rendered instead)
 FLAG_BOOT, FLAG_RESYNC, FLAG_ERROR, FLAG_GLITCH, FLAG_APP_STALE = 1, 2, 4, 8, 16
 FORMATS = (".npz", ".csv")
-#: rows kept in memory without a telemetry path: 60 s at 1 kHz (60000 × 34 float64 ≈ 16 MB)
+#: rows kept in memory without a telemetry path: 60 s at 1 kHz (60000 × 40 float64 ≈ 19 MB)
 KEEP_ROWS = 60_000
 
 

@@ -74,3 +74,32 @@ def table3(
         "mean_magnitude_error_pct": float(m.mean()),
         "samples": int(mask.sum()),
     }
+
+
+def confidence(
+    t: np.ndarray,
+    F_true: np.ndarray,
+    F_hat: np.ndarray,
+    F_std: np.ndarray,
+    held: np.ndarray | None = None,
+    min_force_frac: float = 0.01,
+) -> dict:
+    """How honest a reported standard deviation is, over the valid samples (the rules above):
+
+    * ``coverage_2sigma``: the share of samples × components with |F_in − F̂| ≤ 2 σ (a Gaussian
+      error with the right σ: 95.4 %), and per component (``coverage_xyz``);
+    * with ``held`` (per sample, the joints taken as held): the share of samples with any joint held
+      and the mean error norm ‖F_in − F̂‖ [N] on those samples and on the others (None: no such sample).
+    """
+    mask = valid_mask(t, F_true, min_force_frac=min_force_frac)
+    err = np.abs(np.asarray(F_true) - np.asarray(F_hat))[mask]
+    inside = err <= 2.0 * np.asarray(F_std)[mask]
+    out: dict = {"coverage_2sigma": float(inside.mean()),
+                 "coverage_xyz": [float(v) for v in inside.mean(axis=0)]}
+    if held is not None:
+        h = np.asarray(held, bool)[mask].any(axis=1)
+        e = np.linalg.norm(err, axis=1)
+        out["held_share"] = float(h.mean())
+        out["error_held_N"] = float(e[h].mean()) if h.any() else None
+        out["error_other_N"] = float(e[~h].mean()) if (~h).any() else None
+    return out

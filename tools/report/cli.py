@@ -16,6 +16,10 @@ estimate; ``controller_output_error_pct`` is 100·mean‖F_out(F̂) − F_out(F_
 the controller's output with the estimate vs with the true force on the same state;
 ``rendering_gap_pct`` (JSON only, tools/report/rendering.py) is how far the force the brakes actually
 displayed was from the controller's output on the TRUE state and user torque.
+An estimator that says how sure it is (``auto``) adds, per row, ``F_hat_std`` and ``held`` (JSON:
+every sample's std of each F̂ component [N] and the joints taken as held) and ``confidence``
+(the share of samples × components whose true force lies within F̂ ± 2σ, the held share and
+the error on held samples against the others; the text table's ``2σ %`` column).
 ``bound`` (JSON ``edge_bound``) is the indistinguishability bound of that run (tools/report/edge_bound.py):
 the mean direction error no causal estimator can beat, from the samples after each force edge
 during which the encoder counts equal those of the world without the edge. Scenarios with
@@ -35,7 +39,7 @@ from tqdm import tqdm
 
 from estimator.force_approx import output_error_pct
 from estimator.kinematics import WorkspaceError
-from estimator.metrics import table3
+from estimator.metrics import confidence, table3
 from estimator.scenario import Scenario, ScenarioError, load_scenario_file, paper_scenarios
 from estimator.sensing import Sensing
 from firmware_sim.offline import ESTIMATORS, RunResult, identified_host_model, run_scenario, scenario_params
@@ -149,6 +153,12 @@ def row_for(res: RunResult) -> dict:
     if scn.paper is not None:
         row["paper"] = {k: getattr(scn.paper, k) for k in METRIC_KEYS}
     row["edge_bound"] = edge_bound(res)
+    if res.F_hat_std is not None:  # an estimator that says how sure it is (auto)
+        row["confidence"] = confidence(res.t, res.F_true, res.F_hat, res.F_hat_std, res.held)
+        # every cycle's: the std of each F̂ component [N] and the joints taken as held (0/1)
+        row["F_hat_std"] = [[round(v, 7) for v in s] for s in res.F_hat_std.tolist()]
+        if res.held is not None:
+            row["held"] = res.held.astype(int).tolist()
     return row
 
 

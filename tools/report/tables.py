@@ -82,6 +82,10 @@ def oracles(rows: list[dict]) -> list[dict]:
         auto = next((r for r in rs if r["estimator"] == UNDER_TEST), None)
         if auto is not None:
             entry[UNDER_TEST] = {k: auto[k] for k in ("mean_direction_error_deg", "mean_magnitude_error_pct")}
+            entry[UNDER_TEST]["edges_excluded"] = {k: auto["edges_excluded"][k] for k in
+                                                   ("mean_direction_error_deg", "mean_magnitude_error_pct")}
+            if "confidence" in auto:
+                entry[UNDER_TEST]["confidence"] = auto["confidence"]
             entry["ratio"] = {
                 "direction": auto["mean_direction_error_deg"] / max(best["mean_direction_error_deg"], 1e-12),
                 "magnitude": auto["mean_magnitude_error_pct"] / max(best["mean_magnitude_error_pct"], 1e-12)}
@@ -101,6 +105,11 @@ def format_oracles(orc: list[dict]) -> str:
             line += (f" | {UNDER_TEST} {a['mean_direction_error_deg']:6.2f}° "
                      f"{a['mean_magnitude_error_pct']:6.2f} % "
                      f"(×{q['direction']:.2f} / ×{q['magnitude']:.2f})")
+            c = a.get("confidence")
+            if c is not None:
+                line += f" 2σ {100 * c['coverage_2sigma']:.1f} %"
+                if c.get("error_held_N") is not None:
+                    line += f", err held/other {c['error_held_N']:.3f}/{c['error_other_N']:.3f} N"
         lines.append(line)
     return "\n".join(lines)
 
@@ -145,4 +154,34 @@ def markdown(rows: list[dict], sensings: list[Sensing], argv: list[str] | None =
         cells.append(f"{paper['mean_direction_error_deg']:.2f} / {paper['mean_magnitude_error_pct']:.2f}"
                      if paper else "–")
         out.append(cells)
-    return provenance(argv) + "\n\n" + table(head, out)
+    text = provenance(argv) + "\n\n" + table(head, out)
+    orc = [o for o in oracles(rows) if UNDER_TEST in o]
+    return text + ("\n\n" + markdown_oracles(orc) if orc else "")
+
+
+def _cell(v: float | None, fmt: str = "{:.3f}") -> str:
+    return "–" if v is None else fmt.format(v)
+
+
+def markdown_oracles(orc: list[dict]) -> str:
+    """auto beside the oracle (the best single estimator of the row): both means, the ratios, the
+    edges-excluded means, and auto's confidence (2σ coverage, error on held samples vs the others)."""
+    head = ["S", "sensing", "oracle", "oracle dir ° / mag %", "auto dir ° / mag %", "ratio dir / mag",
+            "auto edges excl. dir ° / mag %", "2σ coverage %", "held share %", "error held / other N"]
+    out = []
+    for o in orc:
+        a, q = o[UNDER_TEST], o["ratio"]
+        c = a.get("confidence") or {}
+        e = a["edges_excluded"]
+        cov = c.get("coverage_2sigma")
+        hs = c.get("held_share")
+        out.append([f"{o['scenario']}{' comp.' if o['compensated'] else ''}",
+                    "ideal" if o["encoder_bits"] is None else f"{o['encoder_bits']} bit", o["estimator"],
+                    f"{o['mean_direction_error_deg']:.2f} / {o['mean_magnitude_error_pct']:.2f}",
+                    f"{a['mean_direction_error_deg']:.2f} / {a['mean_magnitude_error_pct']:.2f}",
+                    f"{q['direction']:.2f} / {q['magnitude']:.2f}",
+                    f"{e['mean_direction_error_deg']:.2f} / {e['mean_magnitude_error_pct']:.2f}",
+                    _cell(None if cov is None else 100 * cov, "{:.1f}"),
+                    _cell(None if hs is None else 100 * hs, "{:.1f}"),
+                    f"{_cell(c.get('error_held_N'))} / {_cell(c.get('error_other_N'))}"])
+    return table(head, out)

@@ -23,7 +23,7 @@ import numpy as np
 
 from estimator.imm import AUTO_CONFIG, AutoIMM, IMMConfig
 from estimator.kinematics import WorkspaceError
-from estimator.metrics import table3, valid_mask
+from estimator.metrics import confidence, table3
 from firmware_sim.offline import run_scenario, scenario_params
 from tools.tune.cases import Case, case_set
 
@@ -133,18 +133,8 @@ def evaluate(cases: list[Case], orc: dict, config: IMMConfig, quiet: bool = True
 
 
 def calibration(run: CaseRun) -> dict:
-    """How honest F_hat_std is on one run: the share of (valid) samples × components in which the
-    true force lies within F̂ ± 2σ, and the force error where a joint was taken as held against
-    elsewhere."""
-    mask = valid_mask(run.t, run.F_true)
-    err = np.abs(run.F_true - run.F_hat)[mask]
-    inside = err <= 2.0 * run.F_std[mask]
-    e = np.linalg.norm(run.F_true - run.F_hat, axis=1)[mask]
-    held = run.held[mask].any(axis=1) if run.held is not None else np.zeros(len(e), bool)
-    return {"coverage": float(inside.mean()), "coverage_xyz": [float(v) for v in inside.mean(axis=0)],
-            "held_share": float(held.mean()),
-            "err_held_N": float(e[held].mean()) if held.any() else None,
-            "err_free_N": float(e[~held].mean()) if (~held).any() else None}
+    """How honest F_hat_std is on one run (estimator.metrics.confidence)."""
+    return confidence(run.t, run.F_true, run.F_hat, run.F_std, run.held)
 
 
 def _config(text: str) -> IMMConfig:
@@ -158,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", default="val")
     p.add_argument("--config", action="append", help="IMMConfig(...) expressions (repeatable)")
     p.add_argument("--json", help="write the evaluation here")
+    p.add_argument("--markdown", metavar="PATH[#BLOCK]",
+                   help="write the evaluation's summary (one row per configuration) as a markdown table")
     p.add_argument("--verbose", action="store_true")
     a = p.parse_args(argv)
     cases = case_set(a.set)
@@ -174,8 +166,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             row = {"case": c.name, **metrics(c, run), **calibration(run)}
             rows.append(row)
-            print(f"{c.name:34s} cover {row['coverage']:.3f} held {row['held_share']:.3f} "
-                  f"err held/free {row['err_held_N']} / {row['err_free_N']}", flush=True)
+            print(f"{c.name:34s} {row['dir']:6.2f}° {row['mag']:6.2f} % cover {row['coverage_2sigma']:.3f} "
+                  f"held {row.get('held_share')} err held/other {row.get('error_held_N')} / "
+                  f"{row.get('error_other_N')} N", flush=True)
         if a.json:
             Path(a.json).write_text(json.dumps(rows, indent=1))
         return 0
@@ -192,7 +185,34 @@ def main(argv: list[str] | None = None) -> int:
         out.append(res)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
+    if a.markdown:
+        from tools.markdown import write
+
+        print(f"wrote {write(a.markdown, markdown(out, a.set, argv))}")
     return 0
+
+
+def markdown(results: list[dict], set_name: str, argv: list[str] | None) -> str:
+    """One row per configuration: auto / oracle ratios over the set (geometric mean, 90th
+    percentile, max) and how many cases exceed 1.15× (direction) and 1.25× (magnitude)."""
+    import datetime as dt
+    import shlex
+
+    from tools.markdown import commit, table
+
+    args = " ".join(shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv))
+    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    head = ["configuration", "cases", "dir ratio gmean / p90 / max", "mag ratio gmean / p90 / max",
+            "cases > 1.15× dir", "cases > 1.25× mag"]
+    rows = []
+    for r in results:
+        m = r["summary"]
+        rows.append([f"`{r['config']}`", m["n"],
+                     f"{m['dir_gmean']:.3f} / {m['dir_p90']:.2f} / {m['dir_max']:.2f}",
+                     f"{m['mag_gmean']:.3f} / {m['mag_p90']:.2f} / {m['mag_max']:.2f}",
+                     m["over_1.15_dir"], m["over_1.25_mag"]])
+    return (f"*`python -m tools.tune.auto {args}`, {when}, commit {commit()}; set {set_name!r}*\n\n"
+            + table(head, rows))
 
 
 if __name__ == "__main__":
