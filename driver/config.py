@@ -64,7 +64,7 @@ class DaemonConfig:
     velocity_filter: str = "kalman"
     velocity_q: float | None = None  # process noise; None: the filter's default for encoder_bits
     # [observer]
-    observer: str = "momentum"
+    observer: str = "auto"  # estimator.registry; auto: the IMM over the jump-KF rules
     observer_gain: float | None = None  # None: the scenario's gain (or the paper defaults)
     # [scene]
     scene: dict = field(default_factory=lambda: {"type": "none"})

@@ -34,10 +34,11 @@ def test_hello_names_the_device_and_states_come_at_the_rate_in_device_time(hil_a
     assert h["type"] == "hello" and h["version"] == 1
     d = h["device"]
     assert d["firmware"]["encoder"] == [0, 1, 0] and d["encoder_bits"] == 14
-    # 14-bit encoders: the momentum observer's encoder rule (docs/estimators.md), not the ideal 5000 1/s
-    assert d["estimator"] == {"kind": "momentum", "gain": 200.0}
+    # the default estimator, auto (a fixed rule: its gain is its switching probability)
+    assert d["estimator"]["kind"] == "auto" and 0 < d["estimator"]["gain"] < 0.01
     assert d["scene"] == {"type": "profile", "scenario": 1} and 10.0 < d["force_limit"] < 12.0
-    assert {"t", "x", "xdot", "theta", "F_hat", "F_d", "F_rendered", "currents"} <= set(h["state_keys"])
+    assert {"t", "x", "xdot", "theta", "F_hat", "F_d", "F_rendered", "currents", "F_hat_std",
+            "held"} <= set(h["state_keys"])
     hil_app.subscribe(100.0)
     ks = [s["k"] for s in _collect(hil_app, 1.0)]
     gaps = np.diff(ks)

@@ -117,7 +117,7 @@ def test_a_stock_websockets_client_reads_commands_and_is_released_when_silent(si
         hello = json.loads(ws.recv(10))
         assert hello["type"] == "hello" and hello["version"] == 1
         dev = hello["device"]
-        assert dev["encoder_bits"] == 14 and dev["estimator"]["kind"] == "momentum"
+        assert dev["encoder_bits"] == 14 and dev["estimator"]["kind"] == "auto"
         assert dev["firmware"]["encoder"] == [0, 1, 0] and {"workspace", "scene"} <= set(dev)
 
         # 200 Hz: 200 ± 20 state messages per second of wall time, each with the contract's keys

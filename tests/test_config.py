@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -32,8 +33,9 @@ def test_example_config_parses_to_the_documented_values() -> None:
     assert (cfg.node_base, cfg.encoder_bits, cfg.firmware) == (0x100, 14, (0, 1, 0))
     assert (cfg.dt, cfg.stale_limit, cfg.frame_timeout) == (0.001, 0.010, 0.002)
     assert cfg.scene == {"type": "profile", "scenario": 3} and cfg.controlled
-    # with 14-bit encoders behind the Kalman filter the encoder rule, not the ideal-sensing 5000 1/s
-    assert cfg.observer == "momentum" and cfg.gain() == 200.0
+    assert cfg.observer == "auto"  # the default estimator (estimator/imm.py), a fixed rule
+    # momentum with 14-bit encoders behind the Kalman filter: the encoder rule, not the ideal 5000 1/s
+    assert dataclasses.replace(cfg, observer="momentum").gain() == 200.0
     v = make_velocity(cfg)
     assert isinstance(v, KalmanVelocity) and v.bits == 14
     scene = make_scene(cfg)

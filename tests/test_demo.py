@@ -24,16 +24,19 @@ def test_demo_runs_scenarios_through_the_bus_and_writes_everything(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     assert str(out) in p.stdout and "1.46" in p.stdout  # its folder and the paper's value are printed
     doc = json.loads((out / "summary.json").read_text())
-    assert [r["scenario"] for r in doc["rows"]] == [1, 3]
+    # by default auto beside the paper-like ndo, on every scenario
+    assert [(r["scenario"], r["estimator"]) for r in doc["rows"]] == [(1, "auto"), (1, "ndo"), (3, "auto"),
+                                                                      (3, "ndo")]
     for r in doc["rows"]:
+        tag = "" if r["estimator"] == "auto" else f"_{r['estimator']}"
         assert r["cycles"] == 600 and r["samples_with_truth"] >= 590
         assert 0 < r["mean_direction_error_deg"] < 20  # a working estimate, not noise
-        assert (out / f"scenario_{r['scenario']}.png").stat().st_size > 10_000
-        assert (out / f"telemetry_S{r['scenario']}.npz").exists()
+        assert (out / f"scenario_{r['scenario']}{tag}.png").stat().st_size > 10_000
+        assert (out / f"telemetry_S{r['scenario']}{tag}.npz").exists()
     frames = list(can.LogReader(str(out / "can.blf")))
     ids = {m.arbitration_id for m in frames}
     assert {0x100, 0x101, 0x10F} <= ids  # brake commands, encoder samples, TRUTH
-    assert sum(m.arbitration_id == 0x101 for m in frames) >= 1200  # both scenarios' samples
+    assert sum(m.arbitration_id == 0x101 for m in frames) >= 2400  # both scenarios' samples, twice
 
 
 def test_demo_rejects_unknown_scenarios():

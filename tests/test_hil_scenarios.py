@@ -66,7 +66,7 @@ def test_table3_through_the_bus_equals_the_offline_report(sid: int, hil_daemon) 
     assert_table3_close(ours, metrics(off.t, off.F_true, off.F_hat, scn), 0.01, "bus vs offline report")
 
 
-@pytest.mark.parametrize("estimator", ["jkf_rate", "jkf_brake"])
+@pytest.mark.parametrize("estimator", ["jkf_rate", "jkf_brake", "auto"])
 def test_joint_state_estimators_through_the_bus_equal_the_offline_runner(estimator: str, hil_daemon) -> None:
     """S4 (the controller holds, releases and reverses joints) with the model-based estimators: the
     daemon builds them without a velocity filter and gives the offline runner's estimate sample by
@@ -79,3 +79,20 @@ def test_joint_state_estimators_through_the_bus_equal_the_offline_runner(estimat
     off = run_scenario(scn, estimator, sensing=SENSING)
     np.testing.assert_allclose(bus.F_hat, off.F_hat[:n], rtol=0, atol=1e-6)
     np.testing.assert_allclose(bus.telemetry["theta_dot"], off.theta_dot_hat[:n], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("sid,n", [(4, 1500), (7, 2500)])
+def test_auto_through_the_bus_equals_the_offline_runner(sid: int, n: int, hil_daemon) -> None:
+    """The default estimator, ``auto``, in lockstep: F̂, its rates, its F_hat_std and its held joints
+    equal the offline runner's sample by sample (S4: the controller holds and releases joints; S7:
+    free motion, then the wall's scene from 1.5 s)."""
+    scn = paper_scenarios()[sid]
+    bus = hil_daemon(sid, sensing=SENSING, n_cycles=n)  # the fixture's default observer: auto
+    assert bus.observer == "auto"
+    assert bus.summary["cycles"] == n and bus.summary["step_errors"] == 0
+    off = run_scenario(scn, "auto", sensing=SENSING)
+    np.testing.assert_allclose(bus.F_hat, off.F_hat[:n], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(bus.telemetry["theta_dot"], off.theta_dot_hat[:n], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(bus.telemetry["F_hat_std"], off.F_hat_std[:n], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(bus.telemetry["held"].astype(bool), off.held[:n])
+    assert off.held[:n].any()  # the run does hold joints (the comparison is not vacuous)

@@ -12,6 +12,10 @@ What it does, with no arguments:
    ``OUT/telemetry_S<N>.npz``;
 4. prints Table 3 beside the paper and writes ``OUT/summary.json`` and one figure per scenario.
 
+Each scenario runs once per observer of ``--observer`` (default ``auto,ndo``: ``auto``, the one
+configuration for every task, beside the paper-like ``ndo``), so the table shows both beside the
+paper.
+
 Sensing is what a real device gives the host: quantised encoder angles through the bus and a
 Kalman velocity filter — no true velocity anywhere on the host side — so the numbers are those of
 ``haptics report --sensing encoder_kalman`` for the same observer, not the ideal-sensing Table 3.
@@ -51,8 +55,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./haptics-demo-<date-time>)")
     p.add_argument("--scenarios", default="1,2,3,4,5,6", metavar="LIST",
                    help="comma-separated paper scenario ids (default: all six)")
-    p.add_argument("--observer", default="ndo", choices=NAMES,
-                   help="the daemon's observer (default: ndo, the paper's NDO with its paper-like gain)")
+    p.add_argument("--observer", default="auto,ndo", metavar="LIST",
+                   help=f"comma-separated daemon observers from {','.join(NAMES)}, each run on every "
+                        "scenario (default: auto,ndo — auto beside the paper's NDO with its paper-like gain)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"hub port on 127.0.0.1 (default {DEFAULT_PORT}, the built-in default bus)")
     p.add_argument("--duration", type=float, metavar="S",
@@ -75,8 +80,10 @@ def _wait_listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) ->
     raise RuntimeError(f"no hub listening on 127.0.0.1:{port} after {timeout:.0f} s")
 
 
-def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, bar: tqdm, env: dict) -> dict:
-    """One scenario through the bus: the daemon here, the emulator in a child process."""
+def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, bar: tqdm, env: dict,
+                  tag: str = "") -> dict:
+    """One scenario through the bus: the daemon here, the emulator in a child process (``tag``: a
+    suffix of its telemetry and figure files)."""
     cfg = parse_config({
         "scene": {"type": "profile", "scenario": sid},
         "observer": {"kind": observer},
@@ -84,7 +91,7 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
         "device": {"heartbeat_timeout": 60.0},
         # lockstep: the device waits for each command, so no timer and no stale limit in between
         "loop": {"stale_limit": 30.0, "frame_timeout": 30.0, "status_every": 0.0},
-        "telemetry": {"path": str(out / f"telemetry_S{sid}.npz")},
+        "telemetry": {"path": str(out / f"telemetry_S{sid}{tag}.npz")},
     })
     # the daemon joins the bus first: the device's first frames go to whoever is already on it
     daemon = Daemon(open_bus(interface="socketcand", port=port), cfg, status=None, owns_bus=True)
@@ -113,7 +120,7 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
         sim_out = stop_child(sim, signal.SIGTERM, timeout=20.0)
     if sim.returncode not in (0, -signal.SIGTERM):
         raise RuntimeError(f"the emulator for S{sid} failed (status {sim.returncode}):\n{sim_out}")
-    with np.load(out / f"telemetry_S{sid}.npz") as z:
+    with np.load(out / f"telemetry_S{sid}{tag}.npz") as z:
         tel = {k: z[k] for k in z.files}
     ok = ~np.isnan(tel["F_true"]).any(axis=1)
     if not ok.any():
@@ -130,7 +137,7 @@ def _bus_scenario(scn, sid: int, observer: str, port: int, n: int, out: Path, ba
         row["paper"] = {k: getattr(scn.paper, k) for k in KEYS}
     from tools.report.figures import plot_bus_run
 
-    plot_bus_run(t, F_true, F_hat, tel["F_d"][ok], scn, observer, out / f"scenario_{sid}.png")
+    plot_bus_run(t, F_true, F_hat, tel["F_d"][ok], scn, observer, out / f"scenario_{sid}{tag}.png")
     return row
 
 
@@ -145,6 +152,12 @@ def run(args) -> int:
     except ValueError:
         print(f"haptics demo: error: --scenarios: expected ids among {', '.join(map(str, S))}, "
               f"got {args.scenarios!r}", file=sys.stderr)
+        return 2
+    observers = [o.strip() for o in args.observer.split(",") if o.strip()]
+    bad = [o for o in observers if o not in NAMES]
+    if bad or not observers:
+        print(f"haptics demo: error: --observer: expected names among {', '.join(NAMES)}, "
+              f"got {args.observer!r}", file=sys.stderr)
         return 2
     out = Path(args.out or f"haptics-demo-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -167,11 +180,13 @@ def run(args) -> int:
             stderr=subprocess.STDOUT, text=True)
         scns = {i: (S[i] if args.duration is None else S[i].with_(duration=args.duration)) for i in ids}
         n_of = {i: int(round(s.duration / s.dt)) for i, s in scns.items()}
-        with tqdm(total=sum(n_of.values()), unit="sample", unit_scale=True, file=sys.stderr,
-                  desc="through the bus") as bar:
+        with tqdm(total=sum(n_of.values()) * len(observers), unit="sample", unit_scale=True,
+                  file=sys.stderr, desc="through the bus") as bar:
             for i in ids:
-                bar.set_postfix_str(f"S{i}")
-                rows.append(_bus_scenario(scns[i], i, args.observer, args.port, n_of[i], out, bar, env))
+                for obs in observers:
+                    bar.set_postfix_str(f"S{i} {obs}")
+                    rows.append(_bus_scenario(scns[i], i, obs, args.port, n_of[i], out, bar, env,
+                                              tag="" if obs == observers[0] else f"_{obs}"))
     except (RuntimeError, OSError) as err:
         print(f"haptics demo: error: {err}", file=sys.stderr)
         return 1
@@ -184,7 +199,7 @@ def run(args) -> int:
            "can_log": str(out / "can.blf"), "logger": log_out.strip().splitlines()[-1:]}
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     print(f"\nsensing: 14-bit encoders through the bus + Kalman velocity (no true velocity on the host); "
-          f"observer: {args.observer}; true force from the simulator's TRUTH frames")
+          f"observers: {', '.join(observers)}; true force from the simulator's TRUTH frames")
     if log_out.strip():
         print(f"CAN log: {out / 'can.blf'} ({log_out.strip().splitlines()[-1]})")
     print(f"telemetry, figures and summary.json in {out}  ({wall:.0f} s)")

@@ -28,7 +28,7 @@ node_base=0x100, client=True, watchdog=0.005, faults=None)``
     the client / the running lockstep emulator of one device made from the ``hil_scenario``
     marker (``@pytest.mark.hil_scenario(2, lockstep=True)``; default scenario 1).
     ``hil_emulator`` skips on ``hub`` (the emulator is in another process).
-``hil_daemon(scenario=1, *, observer="momentum", sensing=None, n_cycles=None, duration=None,
+``hil_daemon(scenario=1, *, observer="auto", sensing=None, n_cycles=None, duration=None,
 lockstep=True, scenario_file=None, node_base=0x100, config=None)``
     factory: runs the control daemon against a fresh device, returns a
     :class:`~tools.hil.daemon_run.DaemonRun` (telemetry, truth, summary, ``.table3()``).

@@ -31,7 +31,7 @@ class AppRun:
     """``with AppRun(options, scenario=1) as run: run.client.set_scene(...)``."""
 
     def __init__(self, options: HilOptions | None = None, scenario: int | str | Scenario = 1, *,
-                 observer: str = "momentum", sensing: Sensing | None = None, lockstep: bool = True,
+                 observer: str = "auto", sensing: Sensing | None = None, lockstep: bool = True,
                  scenario_file: str | os.PathLike | None = None, config: dict | None = None,
                  token: str | None = None, server_kw: dict | None = None, **device_kw) -> None:
         self.options = options or HilOptions()

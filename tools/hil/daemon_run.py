@@ -78,7 +78,7 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def daemon_config(scenario: Scenario, observer: str = "momentum", *, encoder_bits: int = 14,
+def daemon_config(scenario: Scenario, observer: str = "auto", *, encoder_bits: int = 14,
                   node_base: int = 0x100, lockstep: bool = True, timeout: float = 30.0,
                   scenario_file: str | os.PathLike | None = None, config: dict | None = None) -> dict:
     """The daemon's TOML document (as a dict) for ``scenario``; ``config`` overrides any key."""
@@ -103,7 +103,7 @@ def daemon_config(scenario: Scenario, observer: str = "momentum", *, encoder_bit
 
 
 def run_daemon(options: HilOptions | None = None, scenario: int | str | Scenario = 1, *,
-               observer: str = "momentum", sensing: Sensing | None = None, n_cycles: int | None = None,
+               observer: str = "auto", sensing: Sensing | None = None, n_cycles: int | None = None,
                duration: float | None = None, lockstep: bool = True,
                scenario_file: str | os.PathLike | None = None, node_base: int = 0x100,
                config: dict | None = None, telemetry: str | os.PathLike | None = None) -> DaemonRun:
