@@ -82,6 +82,11 @@ class IMMConfig:
     #: "own": each mode's innovation likelihood N(r_j; 0, S_j); "common": every r_j judged by one
     #: covariance, the prior-weighted mean of the S_j (only the prediction errors decide)
     likelihood: str = "own"
+    #: F_hat_std's calibration: the IMM's torque covariance times std_scale², plus (brake_sigma·u_i)²
+    #: on every joint whose brake is on (the host's brake model is not exact: hysteresis, drag),
+    #: plus u_i²/3 on a held joint
+    std_scale: float = 1.0
+    brake_sigma: float = 0.0
 
     def rule_code(self, which: str) -> int:
         v = getattr(self, which)
@@ -104,8 +109,12 @@ class IMMConfig:
         return Pi
 
 
-#: the configuration chosen on the validation set (docs/auto-estimator-study.md)
-AUTO_CONFIG = IMMConfig()
+#: the configuration chosen on the validation set (docs/auto-estimator-study.md): the textbook IMM
+#: except that the modes' innovations are judged by one common covariance and jkf_brake's sign
+#: belief always decides held joints and releases; F_hat_std calibrated on the same set
+#: (tools/tune/calib.py)
+AUTO_CONFIG = IMMConfig(likelihood="common", held_rule="brake", release_rule="brake", std_scale=0.7,
+                        brake_sigma=0.15)
 
 
 class IMMState(NamedTuple):
@@ -356,15 +365,16 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
 
 
 @njit
-def _force_std(cov, J, h0, h1, h2, u0, u1, u2) -> tuple:
-    """sqrt of diag(Jᵀ C J), C = ``cov`` (flat 3×3) plus u_i²/3 on the held joints' diagonal."""
-    C = [cov[0], cov[1], cov[2], cov[3], cov[4], cov[5], cov[6], cov[7], cov[8]]
-    if h0:
-        C[0] += u0 * u0 / 3.0
-    if h1:
-        C[4] += u1 * u1 / 3.0
-    if h2:
-        C[8] += u2 * u2 / 3.0
+def _force_std(cov, J, h0, h1, h2, u0, u1, u2, scale, ks) -> tuple:
+    """sqrt of diag(Jᵀ C J), C = scale² ``cov`` (flat 3×3) plus (ks u_i)² on each braked joint's
+    diagonal and u_i²/3 on the held joints'."""
+    s2 = scale * scale
+    C = [s2 * cov[0], s2 * cov[1], s2 * cov[2], s2 * cov[3], s2 * cov[4], s2 * cov[5], s2 * cov[6],
+         s2 * cov[7], s2 * cov[8]]
+    k2 = ks * ks
+    C[0] += u0 * u0 * (k2 + (1.0 / 3.0 if h0 else 0.0))
+    C[4] += u1 * u1 * (k2 + (1.0 / 3.0 if h1 else 0.0))
+    C[8] += u2 * u2 * (k2 + (1.0 / 3.0 if h2 else 0.0))
     out = [0.0, 0.0, 0.0]
     for j in range(3):
         acc = 0.0
@@ -487,10 +497,14 @@ class AutoIMM:
         """Standard deviation of each component of F̂ = Jᵀ τ̂ [N]: Cov(F̂) = Jᵀ Cov(τ̂) J, ``J`` the
         pose's Jacobian (θ̇ = J ẋ, flat). A joint the still-joint guard took as held (``held``, with
         the brake magnitudes ``tau_a``) reports the guard's extrapolation, which the data do not
-        check: its variance gets that of a torque anywhere in the hold's interval ±u, u²/3."""
-        if held is None or tau_a is None:
-            return _force_std(state.cov, J, False, False, False, 0.0, 0.0, 0.0)
-        return _force_std(state.cov, J, held[0], held[1], held[2], tau_a[0], tau_a[1], tau_a[2])
+        check: its variance gets that of a torque anywhere in the hold's interval ±u, u²/3. The
+        configuration's ``std_scale`` and ``brake_sigma`` calibrate it (IMMConfig)."""
+        c = self.config
+        if tau_a is None:
+            return _force_std(state.cov, J, False, False, False, 0.0, 0.0, 0.0, c.std_scale, 0.0)
+        h = held if held is not None else (False, False, False)
+        return _force_std(state.cov, J, h[0], h[1], h[2], abs(tau_a[0]), abs(tau_a[1]), abs(tau_a[2]),
+                          c.std_scale, c.brake_sigma)
 
     @staticmethod
     def sign_doubt(state: IMMState) -> tuple[bool, bool, bool] | None:
