@@ -57,6 +57,10 @@ def test_a_wall_pushes_back_along_its_normal_while_the_hand_presses_into_it(hil_
     walls = [s for s in got if s.status["scene"]["type"] == "wall"]
     pressing = [s for s in walls if s["F_true"][2] is not None and s["F_true"][2] < -0.3 and s.x[2] <= 0.1205]
     assert len(pressing) > 20, "the handle never pressed into the floor"
+    # the default estimator (auto) says how sure it is: a std per F̂ component, the held joints (0/1)
+    std = np.array([s["F_hat_std"] for s in pressing], dtype=float)
+    assert np.isfinite(std).all() and (std > 0).all() and (std < 10.0).all()
+    assert all(set(s["held"]) <= {0.0, 1.0} and len(s["held"]) == 3 for s in pressing)
     # out of the wall along its normal, about cancelling the 0.4 N push into it; it chatters with the
     # estimate, which a joint held still by its brake hides (the stick-slip of passive rendering)
     fz = np.array([s.F_rendered[2] for s in pressing])

@@ -138,7 +138,7 @@ def calibration(run: CaseRun) -> dict:
 
 
 def _config(text: str) -> IMMConfig:
-    return eval(text, {"IMMConfig": IMMConfig, "inf": math.inf})  # noqa: S307 (a developer's tool)
+    return eval(text, {"IMMConfig": IMMConfig, "AUTO_CONFIG": AUTO_CONFIG, "inf": math.inf})  # noqa: S307
 
 
 def main(argv: list[str] | None = None) -> int:
