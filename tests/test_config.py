@@ -18,8 +18,9 @@ from driver.config import (
     parse_config,
     parse_toml,
 )
+from estimator.imm import AutoIMM
 from estimator.kalman import KalmanVelocity
-from estimator.observers import NDO, MomentumObserver
+from estimator.observers import NDO
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
 from estimator.scenes import ProfileScene, Sphere, Viscous, Wall
@@ -48,7 +49,7 @@ def test_defaults_are_free_motion_and_the_papers_params() -> None:
     assert cfg == DaemonConfig(source="<dict>")
     assert not cfg.controlled and make_scene(cfg) is None
     assert cfg.params() == PAPER.without_gravity()
-    assert isinstance(make_observer(cfg, cfg.params()), MomentumObserver)
+    assert isinstance(make_observer(cfg, cfg.params()), AutoIMM)  # the default estimator
 
 
 def test_scenario_sets_gains_and_free_motion_profile_runs_without_controller() -> None:
@@ -60,9 +61,11 @@ def test_scenario_sets_gains_and_free_motion_profile_runs_without_controller() -
     # gain (docs/estimators.md), doubling every two bits
     best = parse_config({"observer": {"kind": "ndo_best"}})
     assert best.gain() == 0.02 and paper_scenarios()[1].observer.ndo_best_gain == 0.4
-    k16 = parse_config({"device": {"encoder_bits": 16}})
-    assert k16.gain() == 400.0 and parse_config({"device": {"encoder_bits": 12}}).gain() == 100.0
-    assert parse_config({"observer": {"gain": 123.0}}).gain() == 123.0
+    mom = {"kind": "momentum"}
+    k16 = parse_config({"device": {"encoder_bits": 16}, "observer": mom})
+    assert k16.gain() == 400.0
+    assert parse_config({"device": {"encoder_bits": 12}, "observer": mom}).gain() == 100.0
+    assert parse_config({"observer": {**mom, "gain": 123.0}}).gain() == 123.0
     assert parse_config({"device": {"gravity": True}}).params().gravity == PAPER.gravity
 
 

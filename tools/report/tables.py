@@ -82,8 +82,10 @@ def oracles(rows: list[dict]) -> list[dict]:
         auto = next((r for r in rs if r["estimator"] == UNDER_TEST), None)
         if auto is not None:
             entry[UNDER_TEST] = {k: auto[k] for k in ("mean_direction_error_deg", "mean_magnitude_error_pct")}
-            entry[UNDER_TEST]["edges_excluded"] = {k: auto["edges_excluded"][k] for k in
-                                                   ("mean_direction_error_deg", "mean_magnitude_error_pct")}
+            if "edges_excluded" in auto:
+                ex = auto["edges_excluded"]
+                keys = ("mean_direction_error_deg", "mean_magnitude_error_pct")
+                entry[UNDER_TEST]["edges_excluded"] = {k: ex[k] for k in keys}
             if "confidence" in auto:
                 entry[UNDER_TEST]["confidence"] = auto["confidence"]
             entry["ratio"] = {
@@ -172,7 +174,8 @@ def markdown_oracles(orc: list[dict]) -> str:
     for o in orc:
         a, q = o[UNDER_TEST], o["ratio"]
         c = a.get("confidence") or {}
-        e = a["edges_excluded"]
+        e = a.get("edges_excluded") or {"mean_direction_error_deg": float("nan"),
+                                        "mean_magnitude_error_pct": float("nan")}
         cov = c.get("coverage_2sigma")
         hs = c.get("held_share")
         out.append([f"{o['scenario']}{' comp.' if o['compensated'] else ''}",
