@@ -95,4 +95,6 @@ def test_auto_through_the_bus_equals_the_offline_runner(sid: int, n: int, hil_da
     np.testing.assert_allclose(bus.telemetry["theta_dot"], off.theta_dot_hat[:n], rtol=0, atol=1e-6)
     np.testing.assert_allclose(bus.telemetry["F_hat_std"], off.F_hat_std[:n], rtol=0, atol=1e-6)
     np.testing.assert_array_equal(bus.telemetry["held"].astype(bool), off.held[:n])
-    assert off.held[:n].any()  # the run does hold joints (the comparison is not vacuous)
+    # not vacuous: the deviation moves (it widens with the brakes' torque; jkf_brake's releases
+    # leave no joint held in these runs)
+    assert np.ptp(off.F_hat_std[:n], axis=0).min() > 0

@@ -15,8 +15,12 @@ def test_report_json_contract_and_plots(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["realtime_factor"] > 0
     rows = doc["rows"]
-    assert [r["estimator"] for r in rows] == ["ndo", "ndo_best", "momentum", "momentum_lead", "jkf",
-                                              "jkf_rate", "jkf_brake"]
+    assert [r["estimator"] for r in rows] == ["auto", "ndo", "ndo_best", "momentum", "momentum_lead", "jkf",
+                                              "jkf_rate", "jkf_brake"]  # auto, the default, first
+    a = rows[0]  # auto says how sure it is: every sample's std of F̂, and a summary
+    assert len(a["F_hat_std"]) == 3000 and all(len(s) == 3 and min(s) > 0 for s in a["F_hat_std"])
+    assert 0.5 < a["confidence"]["coverage_2sigma"] <= 1.0 and "held" not in a  # free motion: no guard
+    assert all("F_hat_std" not in r for r in rows[1:])
     for r in rows:
         assert r["scenario"] == 1 and r["gain"] > 0
         for k in ("mean_direction_error_deg", "max_direction_error_deg", "mean_magnitude_error_pct"):
