@@ -74,6 +74,8 @@ class RunResult:
     u_brake: np.ndarray | None = None  # brake torque magnitudes the plant received [N·m] (0: free)
     params: DeviceParams | None = None  # the host's model
     plant: DeviceParams | None = None  # the truth's (≠ params with a scenario's ``plant``)
+    F_hat_std: np.ndarray | None = None  # std of each F̂ component [N], from an estimator that says
+    held: np.ndarray | None = None  # joints the still-joint guard took as held (bool), if guarded
 
     @property
     def realtime_factor(self) -> float:
@@ -141,9 +143,12 @@ def run_scenario(
     compensated: bool = False,
     sensing: Sensing | None = None,
     plant_params: DeviceParams | None = None,
+    record: Callable[[object, object], None] | None = None,
 ) -> RunResult:
-    """One scenario offline. ``params`` is the host's model (default: the paper's, gravity as the
-    scenario says); ``plant_params`` the truth's (default: the scenario's ``plant`` applied to it)."""
+    """One scenario, sample by sample (module docstring). ``params`` is the host's model (default:
+    the paper's, gravity as the scenario says); ``plant_params`` the truth's (default: the
+    scenario's ``plant`` applied to it). ``record(state, telemetry)``, if given, is called after
+    every ControlStep (e.g. to log an estimator's internals)."""
     params = params or scenario_params(scn)
     plant_p = plant_params or plant_for(scn, params)
     sensing = sensing or Sensing()
@@ -167,6 +172,8 @@ def run_scenario(
 
     rows: list[tuple] = []
     append = rows.append
+    stds: list = []
+    helds: list = []
     theta, qd = plant.joint_state()
     meas0 = Measurement(0.0, theta, qd) if read is None else Measurement(0.0, read(theta))
     state = step.initial_state(meas0, scn.start)
@@ -183,6 +190,12 @@ def run_scenario(
         else:  # encoder counts only: no true θ̇ on the host side
             meas = Measurement(t, read(theta), None, F_true)
         state, cmd, tel = step.step(state, meas, desired(t))
+        if tel.F_hat_std is not None:
+            stds.append(tel.F_hat_std)
+        if tel.held is not None:
+            helds.append(tel.held)
+        if record is not None:
+            record(state, tel)
         tau_true = mat3.solve(mat3.transpose(plant.jacobian), F_true)
         if brake is not None:
             u = brake.step(cmd.current, dt)
@@ -192,7 +205,7 @@ def run_scenario(
             plant.step(dt, op)
         F_disp_true = tel.F_disp if tel.F_disp_alt is None or user_force == "sensor" else tel.F_disp_alt
         append((ps.x, theta, qd, F_true, tel.F_hat, tau_true, tel.tau_hat, tel.F_d, cmd.tau,
-                state.tau_applied, plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
+                state.tau_applied[:3], plant.brake_torque, tel.F_disp, F_disp_true, tel.theta_dot, u))
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
@@ -202,4 +215,5 @@ def run_scenario(
     out = {key: arr[:, i, :] for i, key in enumerate(KEYS)}
     return RunResult(scn, estimator, obs.gain, np.arange(n) * dt, wall_s=wall, controlled=controlled,
                      user_force=user_force, compensated=compensated, sensing=sensing, params=params,
-                     plant=plant_p, **out)
+                     plant=plant_p, F_hat_std=np.array(stds, dtype=float) if len(stds) == n else None,
+                     held=np.array(helds, dtype=bool) if len(helds) == n else None, **out)

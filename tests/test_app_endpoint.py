@@ -34,10 +34,11 @@ def test_hello_names_the_device_and_states_come_at_the_rate_in_device_time(hil_a
     assert h["type"] == "hello" and h["version"] == 1
     d = h["device"]
     assert d["firmware"]["encoder"] == [0, 1, 0] and d["encoder_bits"] == 14
-    # 14-bit encoders: the momentum observer's encoder rule (docs/estimators.md), not the ideal 5000 1/s
-    assert d["estimator"] == {"kind": "momentum", "gain": 200.0}
+    # the default estimator, auto (a fixed rule: its gain is its switching probability)
+    assert d["estimator"]["kind"] == "auto" and 0 < d["estimator"]["gain"] < 0.01
     assert d["scene"] == {"type": "profile", "scenario": 1} and 10.0 < d["force_limit"] < 12.0
-    assert {"t", "x", "xdot", "theta", "F_hat", "F_d", "F_rendered", "currents"} <= set(h["state_keys"])
+    assert {"t", "x", "xdot", "theta", "F_hat", "F_d", "F_rendered", "currents", "F_hat_std",
+            "held"} <= set(h["state_keys"])
     hil_app.subscribe(100.0)
     ks = [s["k"] for s in _collect(hil_app, 1.0)]
     gaps = np.diff(ks)
@@ -56,6 +57,10 @@ def test_a_wall_pushes_back_along_its_normal_while_the_hand_presses_into_it(hil_
     walls = [s for s in got if s.status["scene"]["type"] == "wall"]
     pressing = [s for s in walls if s["F_true"][2] is not None and s["F_true"][2] < -0.3 and s.x[2] <= 0.1205]
     assert len(pressing) > 20, "the handle never pressed into the floor"
+    # the default estimator (auto) says how sure it is: a std per F̂ component, the held joints (0/1)
+    std = np.array([s["F_hat_std"] for s in pressing], dtype=float)
+    assert np.isfinite(std).all() and (std > 0).all() and (std < 10.0).all()
+    assert all(set(s["held"]) <= {0.0, 1.0} and len(s["held"]) == 3 for s in pressing)
     # out of the wall along its normal, about cancelling the 0.4 N push into it; it chatters with the
     # estimate, which a joint held still by its brake hides (the stick-slip of passive rendering)
     fz = np.array([s.F_rendered[2] for s in pressing])
