@@ -69,19 +69,22 @@ def test_forces_beyond_the_range_are_scaled_down_along_their_direction() -> None
 def test_state_messages_are_valid_json_with_null_for_nan_and_carry_new_fields() -> None:
     from driver.telemetry import FIELDS
 
-    fields = (*FIELDS, ("F_hat_std", 3))  # a quantity a later issue adds: no change in the endpoint
+    fields = (*FIELDS, ("tau_later", 3))  # a quantity a later issue adds: no change in the endpoint
     ring = TelemetryRing(64, fields)
     write = row_writer(ring)
     vals = {name: (float(i),) * w if w > 1 else float(i) for i, (name, w) in enumerate(fields)}
     vals["F_true"] = (math.nan,) * 3
     write(**vals)
-    vals2 = dict(vals, F_true=(math.nan,) * 3, t=0.5, k=500.0, F_hat_std=(0.1, 0.2, 0.3))
+    vals2 = dict(vals, F_true=(math.nan,) * 3, t=0.5, k=500.0, tau_later=(0.1, 0.2, 0.3),
+                 F_hat_std=(0.01, 0.02, 0.03), held=(1.0, 0.0, math.nan))
     write(**vals2)
     nums, k, flags = StateView(ring).numbers()
     msg = json.loads(state_message(nums, {"mode": "running"}))
     assert msg["type"] == "state" and msg["t"] == 0.5 and k == 500
     assert msg["F_true"] == [None, None, None]  # no TRUTH frame for either row
-    assert msg["F_hat_std"] == [0.1, 0.2, 0.3]
+    assert msg["tau_later"] == [0.1, 0.2, 0.3]
+    # issue 22's confidence: the std of each F̂ component and the held joints (null: not said)
+    assert msg["F_hat_std"] == [0.01, 0.02, 0.03] and msg["held"] == [1.0, 0.0, None]
     assert msg["currents"] == list(vals["current"]) and msg["F_rendered"] == list(vals["F_rendered"])
     assert "compute_us" not in msg and "flags" not in msg  # the loop's bookkeeping stays inside
     assert np.isfinite(msg["xdot"]).all()
