@@ -182,3 +182,24 @@ def test_bench_loop_takes_the_emulators_last_status_line():
 def test_gains_refuses_a_bad_resolution(capsys):
     assert main(["gains", "--bits", "14,99"]) == 2
     assert "--bits" in capsys.readouterr().err
+
+
+def test_a_failing_row_is_reported_and_the_other_rows_still_run(tmp_path, capsys):
+    """A run that leaves the workspace fails its row only: the rest of the report is computed and
+    written, the failure is said (stderr, the JSON's "failed", under the markdown table), exit 1."""
+    scen = tmp_path / "s.toml"
+    scen.write_text(
+        '[[scenario]]\nid = "ok"\nduration = 0.2\nstart = [0.0, 0.0, 0.110]\n'
+        'force.z = [{ type = "square", amplitude = 0.4, frequency = 1.0 }]\n\n'
+        '[[scenario]]\nid = "away"\nduration = 1.0\nstart = [0.0, 0.0, 0.110]\n'
+        'force.x = [{ type = "square", amplitude = 40.0, frequency = 0.5 }]\n')
+    out, md = tmp_path / "r.json", tmp_path / "r.md"
+    rc = main(["report", "--scenario-file", str(scen), "--estimators", "jkf", "--quiet",
+               "--json", str(out), "--markdown", str(md)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "Saway jkf failed" in err
+    doc = json.loads(out.read_text())
+    assert [r["scenario"] for r in doc["rows"]] == ["ok"]
+    assert [(f["scenario"], f["estimator"]) for f in doc["failed"]] == [("away", "jkf")]
+    text = md.read_text()
+    assert "Failed: Saway jkf" in text and "\n| ok |" in text

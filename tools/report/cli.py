@@ -206,6 +206,7 @@ def run(args) -> int:
     bar = tqdm(total=total, unit="sample", unit_scale=True, disable=args.quiet, file=sys.stderr,
                desc="simulating")
     rows, results, sim_time = [], {}, 0.0
+    failed: list[dict] = []
     wall0 = time.perf_counter()
     ident = None
     for sen in sensings:
@@ -233,9 +234,14 @@ def run(args) -> int:
                         mm.attach(row, row_for(base))
                         sim_time += scn.duration
                 except (WorkspaceError, DeviceFileError) as err:
-                    bar.close()
-                    print(f"haptics report: scenario {scn.id} ({est}{tag}) failed: {err}", file=sys.stderr)
-                    return 1
+                    # one row's failure is reported (and makes the exit status 1), the others still run
+                    what = f"S{scn.id}{' comp.' if comp else ''} {est}{tag}"
+                    tqdm.write(f"haptics report: {what} failed: {err}", file=sys.stderr)
+                    failed.append({"scenario": scn.id, "estimator": est, "compensated": comp,
+                                   "sensing": sen.kind, "error": str(err), "what": what,
+                                   "encoder_bits": None if sen.ideal else sen.encoder_bits})
+                    bar.update(int(round(scn.duration / scn.dt)) * (2 if mm.has_plant(scn) else 1) - done[0])
+                    continue
                 sim_time += scn.duration
                 results.setdefault((scn.id, sen), []).append(res)
                 rows.append(row)
@@ -277,8 +283,10 @@ def run(args) -> int:
     orc = oracles(rows)
     if len({r["estimator"] for r in rows}) > 1:
         print("\n" + format_oracles(orc))
+    for f in failed:
+        print(f"\nfailed: {f['what']}: {f['error']}")
     doc = {"rows": rows, "realtime_factor": sim_time / wall,
-           "sensing": [sensing_doc(sen) for sen in sensings], "oracle": orc}
+           "sensing": [sensing_doc(sen) for sen in sensings], "oracle": orc, "failed": failed}
     if ident is not None:
         doc["hysteresis_identification"] = ident
     if args.json:
@@ -294,6 +302,8 @@ def run(args) -> int:
         try:
             argv = getattr(args, "argv", None)
             text = mm.markdown(rows, argv) if mismatched else markdown(rows, sensings, argv)
+            if failed:  # said under the table, never left out silently
+                text += "\n\n" + "\n".join(f"Failed: {f['what']}: {f['error']}." for f in failed)
             print(f"wrote {write(args.markdown, text)}")
         except MarkdownTargetError as err:
             print(f"haptics report: error: {err}", file=sys.stderr)
@@ -315,4 +325,4 @@ def run(args) -> int:
             from tools.report.figures_hysteresis import plot_hysteresis_loop
 
             print(f"wrote {plot_hysteresis_loop(out / 'hysteresis_loop.png')}")
-    return 0
+    return 1 if failed else 0
