@@ -62,6 +62,9 @@ def add_parser(sub) -> None:
                    help=f"hub port on 127.0.0.1 (default {DEFAULT_PORT}, the built-in default bus)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="device time per scenario [s] (default: each scenario's own duration)")
+    p.add_argument("--markdown", metavar="PATH[#BLOCK]",
+                   help="also write the table as markdown (for the docs): a whole file, or the block "
+                        "between '<!-- BLOCK -->' and '<!-- /BLOCK -->' of a file")
     p.add_argument("--device", metavar="FILE.toml",
                    help="a device file: the emulated device's parameters and the daemon's model "
                    "(docs/devices.md; default: the paper's device)")
@@ -172,6 +175,14 @@ def run(args) -> int:
         print(f"haptics demo: error: --observer: expected names among {', '.join(NAMES)}, "
               f"got {args.observer!r}", file=sys.stderr)
         return 2
+    if args.markdown:  # a bad target fails now, not after the run
+        from tools.markdown import MarkdownTargetError, check
+
+        try:
+            check(args.markdown)
+        except MarkdownTargetError as err:
+            print(f"haptics demo: error: {err}", file=sys.stderr)
+            return 2
     out = Path(args.out or f"haptics-demo-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"output folder: {out}")
@@ -218,7 +229,29 @@ def run(args) -> int:
     if log_out.strip():
         print(f"CAN log: {out / 'can.blf'} ({log_out.strip().splitlines()[-1]})")
     print(f"telemetry, figures and summary.json in {out}  ({wall:.0f} s)")
+    if args.markdown:
+        from tools.markdown import provenance, write
+
+        text = provenance(getattr(args, "argv", None), f"{wall:.0f} s wall") + "\n\n" + markdown_rows(rows)
+        print(f"wrote {write(args.markdown, text)}")
     return 0
+
+
+def markdown_rows(rows: list[dict]) -> str:
+    """The demo's table for the docs: each observer's Table 3 row beside the paper's."""
+    from tools.markdown import table
+
+    def f(v: object) -> str:
+        return "–" if v is None else f"{v:.2f}"
+
+    out = []
+    for r in rows:
+        p = r.get("paper") or {}
+        out.append((r["scenario"], r["estimator"], f(r["mean_direction_error_deg"]),
+                    f(r["max_direction_error_deg"]), f(r["mean_magnitude_error_pct"]),
+                    f"{f(p.get('mean_direction_error_deg'))} / {f(p.get('max_direction_error_deg'))} / "
+                    f"{f(p.get('mean_magnitude_error_pct'))}"))
+    return table(["S", "estimator", "mean dir °", "max dir °", "mag %", "paper mean ° / max ° / mag %"], out)
 
 
 def format_rows(rows: list[dict]) -> str:
