@@ -60,6 +60,9 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority of the emulator (default: 5 below a FIFO loop, blocking between "
                         "its samples (--sim-spin 0), so other processes cannot delay the device's releases; "
                         "0: as `haptics bench loop` places it)")
+    p.add_argument("--observer", default=None, metavar="NAME",
+                   help="the daemon's estimator (default: the daemon's default, auto); the dated series "
+                        "in docs/app.md before 2026-12-22 ran momentum, the default then")
     p.add_argument("--control-load", type=float, default=None, metavar="DUTY",
                    help="control experiment: instead of the app, a process on the same CPUs and priority "
                         "doing JSON work for DUTY (0..1) of every millisecond (the endpoint stays idle)")
@@ -136,6 +139,7 @@ def run(args: argparse.Namespace) -> dict:
                 raise RuntimeError(f"the emulator's hub did not start{stop_child(sim)}")
             time.sleep(0.05)
         cfg = parse_config({"scene": {"type": "profile", "scenario": args.scenario},
+                            **({"observer": {"kind": args.observer}} if args.observer else {}),
                             "loop": {"status_every": 0.0, "rt_priority": chosen["rt_priority"],
                                      "spin": chosen["spin"], **({"cpu": cpu} if cpu is not None else {})}})
         app_port = AppPort()
@@ -219,7 +223,7 @@ def run(args: argparse.Namespace) -> dict:
         "segments": per_segment, "pairs": args.pairs, "segment_s": args.segment, "settle_s": args.settle,
         "placement": placement, **({"placement_note": note} if note else {}),
         "control_load": args.control_load, "rt_priority": chosen["rt_priority"], "app_priority": app_prio,
-        "sim_priority": kids["sim_prio"],
+        "sim_priority": kids["sim_prio"], "observer": cfg.observer,
         "sim_spin_s": chosen["sim_spin"],
         "loop_summary": {k: result.get(k) for k in ("cycles", "step_errors", "stale_events")},
         "targets": dict(TARGETS), "steal_pct": steal, "other_threads": other,
