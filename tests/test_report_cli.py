@@ -203,3 +203,19 @@ def test_a_failing_row_is_reported_and_the_other_rows_still_run(tmp_path, capsys
     assert [(f["scenario"], f["estimator"]) for f in doc["failed"]] == [("away", "jkf")]
     text = md.read_text()
     assert "Failed: Saway jkf" in text and "\n| ok |" in text
+
+
+def test_bench_app_writes_both_loops_and_the_round_trip(tmp_path):
+    # a short paired run: the schema and the counts, not the timing (the benchmark reports that)
+    out = tmp_path / "app.json"
+    assert main(["bench", "app", "--pairs", "1", "--segment", "2.0", "--settle", "0.5", "--observer", "jkf",
+                 "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["observer"] == "jkf"
+    for side in ("without_app", "with_app"):
+        c = doc[side]["compute_us"]
+        assert 0 < c["p50"] <= c["p99"] and doc[side]["period_jitter_us"]["p99"] >= 0
+    assert doc["round_trip_ms"]["n"] > 100 and 0 < doc["round_trip_ms"]["p50"] <= doc["round_trip_ms"]["p99"]
+    assert doc["compute_p99_growth_pct"] == pytest.approx(
+        100 * (doc["with_app"]["compute_us"]["p99"] / doc["without_app"]["compute_us"]["p99"] - 1), rel=1e-6)
+    assert isinstance(doc["targets_met"], bool) and "python" in doc["machine_ref_us"]
