@@ -77,8 +77,11 @@ NODES = ("encoder", "brake")
 #: heartbeats in a row that must name the same incompatible firmware before an identified node is refused
 FW_CONFIRM = 3
 #: valid BRAKE_CMD frames from another sender, or node conflict reports in a row, that count as evidence
-#: of another host (one stray frame, a fuzzer's or a corrupted one, is not)
-FOREIGN_MIN, CONFLICT_MIN = 3, 2
+#: of another host (one stray frame, a fuzzer's or a corrupted one, is not). The reports must outlast
+#: the node's 100-sample window (BRAKE_STATUS every 10 samples: 20 = 200 ms): a delaying link that
+#: releases a held burst of old commands sets the bit for ~14 statuses at most (the fault campaign's
+#: 30-40 ms spikes stopped a daemon with 2), two hosts set it for as long as both send
+FOREIGN_MIN, CONFLICT_MIN = 3, 20
 #: sample periods after which the 8-bit counter may have lapped (half its range: the freshness window)
 _LAP_PERIODS = 128
 _STATE = {0: "BOOT", 1: "OPERATIONAL", 2: "FAULT"}

@@ -17,7 +17,7 @@ import can
 import numpy as np
 import pytest
 
-from driver.client import CommandConflictError
+from driver.client import CONFLICT_MIN, CommandConflictError
 from driver.config import parse_config
 from driver.daemon import Daemon
 from driver.protocol import (
@@ -139,7 +139,7 @@ def test_the_node_s_conflict_report_stops_a_daemon_that_cannot_see_the_other_sen
     node = can.Bus(interface="virtual", channel=chan)
     try:
         _wait_cycles(daemon, 300)
-        for _ in range(2):  # two in a row: one corrupted status is not a report
+        for _ in range(CONFLICT_MIN):  # a run of them: one corrupted status, or a released burst, is not
             node.send(can.Message(arbitration_id=0x102, is_extended_id=False,
                                   data=encode_brake_status(BrakeStatus(ZERO3, FAULT_CONFLICT | 2, 0))))
         th.join(60)
