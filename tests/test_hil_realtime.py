@@ -18,7 +18,9 @@ DT = 1e-3
 
 
 def test_the_loop_keeps_its_rate_in_real_time(hil_daemon) -> None:
-    run = hil_daemon(3, lockstep=False, duration=DURATION)
+    # the loop's rate, not an estimator's cost: jkf (about half of auto's cycle; auto, the default,
+    # does not fit the 1 kHz budget on a slow machine until the cycle is compiled: issue 23)
+    run = hil_daemon(3, observer="jkf", lockstep=False, duration=DURATION)
     s = run.summary
     expected = DURATION / DT
     periods = run.telemetry["period_us"]  # µs between consecutive fresh samples (NaN after a gap)
