@@ -49,7 +49,9 @@ class Lines(threading.Thread):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_zeroes_the_brakes_flushes_everything_and_exits_0(tmp_path, sig) -> None:
     cfg = tmp_path / "d.toml"
-    cfg.write_text('[scene]\ntype = "profile"\nscenario = 3\n[loop]\nstatus_every = 0.3\nstale_limit = 0.2\n')
+    # jkf: the signals, not auto's cost (which does not fit a slow machine's 1 kHz budget yet: issue 23)
+    cfg.write_text('[scene]\ntype = "profile"\nscenario = 3\n[observer]\nkind = "jkf"\n'
+                   '[loop]\nstatus_every = 0.3\nstale_limit = 0.2\n')
     tel, log, stats = tmp_path / "tel.npz", tmp_path / "bus.blf", tmp_path / "stats.json"
     hub = Hub(port=0).start()
     dev_bus = open_bus(interface="socketcand", port=hub.port)

@@ -139,9 +139,15 @@ def test_the_node_s_conflict_report_stops_a_daemon_that_cannot_see_the_other_sen
     node = can.Bus(interface="virtual", channel=chan)
     try:
         _wait_cycles(daemon, 300)
-        for _ in range(CONFLICT_MIN):  # a run of them: one corrupted status, or a released burst, is not
-            node.send(can.Message(arbitration_id=0x102, is_extended_id=False,
-                                  data=encode_brake_status(BrakeStatus(ZERO3, FAULT_CONFLICT | 2, 0))))
+        # a run of them (one corrupted status, or a released burst, is not); the device's own status
+        # every 10 samples may land inside a run and end it, as it would on a bus: then again
+        for _ in range(5):
+            for _ in range(CONFLICT_MIN):
+                node.send(can.Message(arbitration_id=0x102, is_extended_id=False,
+                                      data=encode_brake_status(BrakeStatus(ZERO3, FAULT_CONFLICT | 2, 0))))
+            th.join(2)
+            if not th.is_alive():
+                break
         th.join(60)
     finally:
         node.shutdown()
