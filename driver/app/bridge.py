@@ -15,7 +15,6 @@ import itertools
 import json
 import logging
 import math
-import os
 import select
 import socket
 import subprocess
@@ -24,6 +23,7 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
+from driver.bus import rt
 from driver.config import ConfigError, parse_scene
 
 from .http import is_loopback
@@ -107,21 +107,12 @@ class AppBridge:
                "fields": [list(f) for f in ring.fields], "host": self.host, "port": self.port,
                "token": self.token, "device": device_info(self.daemon), "ctrl_fd": theirs.fileno(),
                "wake_fd": port_obj.read_fd, "server": self.server_kw}  # type: ignore[union-attr]
-        cpus, prio = self.cpus, self.rt_priority
-
-        def setup() -> None:  # in the child: never on the loop's CPU when told so
-            if cpus:
-                os.sched_setaffinity(0, cpus)
-            if prio:
-                try:
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-                except OSError:
-                    pass  # refused: normal scheduling (the bench reports what it asked)
+        setup = rt.child_placement(self.cpus, self.rt_priority)  # never on the loop's CPU when told so
 
         fds = (theirs.fileno(), port_obj.read_fd)  # type: ignore[union-attr]
         self.proc = subprocess.Popen([sys.executable, "-m", "driver.app.endpoint"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, pass_fds=fds,
-                                     preexec_fn=setup if cpus or prio else None)
+                                     preexec_fn=setup if self.cpus or self.rt_priority else None)
         theirs.close()
         self._sock = mine
         self.proc.stdin.write(json.dumps(cfg) + "\n")  # type: ignore[union-attr]

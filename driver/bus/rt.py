@@ -52,6 +52,21 @@ def die_with_parent(parent: int, sig: int = 15) -> None:
         os.kill(os.getpid(), sig)
 
 
+def child_placement(cpus: set[int] | None, priority: int):
+    """A ``preexec_fn`` that places a child process: pinned to ``cpus`` (if any) and at SCHED_FIFO
+    ``priority`` (if > 0; refused: normal scheduling, the caller reports what it asked)."""
+    def setup() -> None:
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+        if priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError:
+                pass
+
+    return setup
+
+
 @dataclass
 class RtState:
     """What :func:`apply` did, so :func:`restore` can undo it; ``warnings`` are the refusals."""

@@ -248,17 +248,10 @@ def _late(lines: list[tuple[float, str]], before: float) -> int:
 def _spawn_client(port: int, scenario: int, cpus: set[int] | None, prio: int):
     import subprocess
 
+    from driver.bus.rt import child_placement
     from tools.bench.loop import ROOT
 
-    def setup() -> None:
-        if cpus:
-            os.sched_setaffinity(0, cpus)
-        if prio:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            except OSError:
-                pass
-
+    setup = child_placement(cpus, prio)
     p = subprocess.Popen([sys.executable, "-m", "tools.bench.app_client", str(port), str(scenario)],
                          cwd=ROOT,
                          env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdin=subprocess.PIPE,
