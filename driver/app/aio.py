@@ -25,10 +25,10 @@ from collections.abc import AsyncIterator, Sequence
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed
 
-from .client import DEFAULT_PORT, AppError, State, ws_url
+from .client import DEFAULT_PORT, AppError, State, _Inbox, ws_url
 
 
-class AsyncDevice:
+class AsyncDevice(_Inbox):
     """A connected app on an asyncio loop; made by :func:`connect_async`."""
 
     def __init__(self, ws, hello: dict, timeout: float) -> None:
@@ -49,14 +49,7 @@ class AsyncDevice:
         try:
             async for raw in self.ws:
                 msg = json.loads(raw)
-                kind = msg.get("type")
-                if kind == "state":
-                    self._state = State.from_message(msg)
-                    self._seq += 1
-                elif kind == "stats":
-                    self.stats = msg
-                elif kind == "error":
-                    self.errors.append(msg)
+                self._take(msg)
                 fut = self._answers.pop(msg.get("id"), None) if isinstance(msg.get("id"), str) else None
                 if fut is not None and not fut.done():
                     fut.set_result(msg)

@@ -69,7 +69,26 @@ def ws_url(host: str, port: int, token: str | None) -> str:
     return f"ws://{h}:{port}/ws" + (f"?token={quote(token, safe='')}" if token else "")
 
 
-class Device:
+class _Inbox:
+    """What both clients do with a server message: the newest state, stats and errors kept."""
+
+    _state: State | None
+    _seq: int
+    stats: dict | None
+    errors: deque
+
+    def _take(self, msg: dict) -> None:
+        kind = msg.get("type")
+        if kind == "state":
+            self._state = State.from_message(msg)
+            self._seq += 1
+        elif kind == "stats":
+            self.stats = msg
+        elif kind == "error":
+            self.errors.append(msg)
+
+
+class Device(_Inbox):
     """A connected app (see the module docstring); made by :func:`connect`."""
 
     def __init__(self, ws, timeout: float = 5.0) -> None:
@@ -95,15 +114,8 @@ class Device:
         try:
             for raw in self.ws:
                 msg = json.loads(raw)
-                kind = msg.get("type")
                 with self._cv:
-                    if kind == "state":
-                        self._state = State.from_message(msg)
-                        self._seq += 1
-                    elif kind == "stats":
-                        self.stats = msg
-                    elif kind == "error":
-                        self.errors.append(msg)
+                    self._take(msg)
                     if isinstance(msg.get("id"), str) and msg["id"].startswith("py"):
                         self._answers[msg["id"]] = msg
                     self._cv.notify_all()
