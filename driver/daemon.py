@@ -133,6 +133,7 @@ def same_state_shape(a: ControlStep, b: ControlStep) -> bool:
     """Can ``b`` continue from ``a``'s state? Both controlled (the still-joint guard wraps the
     observer only then) on the same estimator, velocity filter and kind of brake map."""
     return (a.controller is not None and b.controller is not None and a.estimator is b.estimator
+            and a.compiled == b.compiled
             and a.velocity is b.velocity and type(a.brake_map) is type(b.brake_map))
 
 

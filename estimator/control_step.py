@@ -29,6 +29,7 @@ from collections.abc import Callable
 from typing import NamedTuple, Protocol, runtime_checkable
 
 from . import mat3
+from .compiled_cycle import CompiledCycle, CompiledState
 from .dynamics import Dynamics
 from .force_approx import STILL_EPS
 from .kinematics import Kinematics, WorkspaceError
@@ -139,6 +140,7 @@ class ControlStep:
         scene: Scene | None = None,
         brake_map: BrakeMap | None = None,
         user_force: str = "observer",
+        compiled: bool = True,
     ) -> None:
         if user_force not in USER_FORCE:
             raise ValueError(f"user_force must be one of {USER_FORCE}, got {user_force!r}")
@@ -172,6 +174,14 @@ class ControlStep:
         self.user_force = user_force
         self._doubt = (self.observer.sign_doubt
                        if self.joint_state and isinstance(observer, DirectionDoubt) else None)
+        #: the whole cycle in one compiled call, where the assembly has one (estimator.compiled_cycle);
+        #: ``compiled=False`` runs the Python stages below, the reference
+        self._compiled = CompiledCycle.for_step(self) if compiled else None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether this step runs the compiled cycle (else the Python stages)."""
+        return self._compiled is not None
 
     def _rates(self, vel, meas: Measurement, obs=None,
                h: float | None = None) -> tuple[tuple | None, mat3.Vec3]:
@@ -184,6 +194,8 @@ class ControlStep:
         return self.velocity.step(vel, meas.theta, self.dt if h is None else h)
 
     def initial_state(self, meas: Measurement, x_guess: mat3.Vec3 = HOME) -> StepState:
+        if self._compiled is not None:
+            return self._compiled.initial_state(meas, x_guess)  # type: ignore[return-value]
         x, J = self.kin.fk_flat(meas.theta, x_guess)
         vel = self.velocity.init(meas.theta) if self.velocity is not None else None
         qd = meas.theta_dot if (self.velocity is None and not self.joint_state) else ZERO3
@@ -195,6 +207,8 @@ class ControlStep:
     def step(
         self, state: StepState, meas: Measurement, F_d: mat3.Vec3 | None = None
     ) -> tuple[StepState, Command, Telemetry]:
+        if type(state) is CompiledState:
+            return self._compiled.step(state, meas, F_d)  # type: ignore[union-attr]
         dt = meas.t - state.t
         # the real interval in whole samples (exactly self.dt normally; 2·dt after a lost frame)
         h = self.dt * max(1, round(dt / self.dt))

@@ -142,16 +142,24 @@ def _correct(z, P, Phi, Jm, b, C, s):
 
 
 @njit
-def _sandwich(F, P):
-    """F P Fᵀ for a sparse F (the transition: identity plus a few dt terms), symmetric."""
+def _sparse_rows(F):
+    """Per row of F, its non-zero columns (ascending) and their count: the transition is the
+    identity plus a few dt terms, so products with it skip the zeros."""
     n = F.shape[0]
-    nz = np.zeros((n, n), dtype=np.int64)  # per row, the columns where F is not zero
+    nz = np.zeros((n, n), dtype=np.int64)
     cnt = np.zeros(n, dtype=np.int64)
     for i in range(n):
         for m in range(n):
             if F[i, m] != 0.0:
                 nz[i, cnt[i]] = m
                 cnt[i] += 1
+    return nz, cnt
+
+
+@njit
+def _sandwich(F, P, nz, cnt):
+    """F P Fᵀ for a sparse F (``_sparse_rows``), symmetric."""
+    n = F.shape[0]
     FP = np.empty((n, n))
     for i in range(n):
         for k in range(n):
@@ -223,7 +231,8 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             F[3 + i, 3 + j] -= dt * Mi[i, j] * cd
         if n == 12:
             F[6 + i, 9 + i] = dt
-    Pp = _sandwich(F, P)
+    nz, cnt = _sparse_rows(F)
+    Pp = _sandwich(F, P, nz, cnt)
     Pp += Q
     if brakes:  # the brake torque's variance acts on θ̈ like process noise over the step
         Gm = np.zeros((6, 3))  # torque -> (θ, θ̇) over the step
@@ -282,11 +291,11 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
                 for j in range(3):
                     acc_p = 0.0
                     acc_j = 0.0
-                    for m in range(n):
+                    for c in range(cnt[i]):  # F's non-zeros, in column order
+                        m = nz[i, c]
                         f_im = F[i, m]
-                        if f_im != 0.0:
-                            acc_p += f_im * Phi[s, m, j]
-                            acc_j += f_im * Jm[s, m, j]
+                        acc_p += f_im * Phi[s, m, j]
+                        acc_j += f_im * Jm[s, m, j]
                     Phi2[s, i, j] = acc_p
                     J2[s, i, j] = acc_j  # J⁻ for now
             age2[s] += 1

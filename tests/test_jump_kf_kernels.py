@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.jump_kf import _inv3, _joseph, _quad3, _sandwich
+from estimator.jump_kf import _inv3, _joseph, _quad3, _sandwich, _sparse_rows
 
 
 def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -32,7 +32,7 @@ def test_sandwich_and_joseph_equal_the_dense_products(n: int) -> None:
         F = np.eye(n)
         F[rng.integers(0, n, 3 * n), rng.integers(0, n, 3 * n)] = rng.normal(size=3 * n)  # sparse
         P = _spd(rng, n)
-        np.testing.assert_allclose(_sandwich(F, P), F @ P @ F.T, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(_sandwich(F, P, *_sparse_rows(F)), F @ P @ F.T, rtol=1e-12, atol=1e-12)
         R = np.diag(rng.uniform(0.1, 1.0, 3))
         S = P[:3, :3] + R
         K = P[:, :3] @ np.linalg.inv(S)

@@ -44,10 +44,11 @@ def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[
         st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
         whole.append(clock() - t0)
         # the estimator alone, on this cycle's model terms (same state again: a pure function)
-        terms = step.dyn.terms(thetas[k], obs.rate(st.obs) if step.joint_state else (0.0,) * 3,
+        ob, ta = st.obs, st.tau_applied  # (decoded from the compiled cycle's array: not timed)
+        terms = step.dyn.terms(thetas[k], obs.rate(ob) if step.joint_state else (0.0,) * 3,
                                st.x, step.kin.jacobian_flat(st.x))
         t0 = clock()
-        obs.step(st.obs, terms, st.tau_applied, dt)
+        obs.step(ob, terms, ta, dt)
         own.append(clock() - t0)
     return whole, own
 
