@@ -49,12 +49,17 @@ N_OUT = 36
 # scene codes
 SCENE_NONE, SCENE_GIVEN, SCENE_WALL, SCENE_SPHERE, SCENE_VISCOUS = 0, 1, 2, 3, 4
 # the int table: state size, IMM buffer offset, r, L, controller?, user force from the sensor?,
-# brake map?, scene code, guard window, force std?
-(I_NS, I_BUF, I_R, I_L, I_CTRL, I_SENSOR, I_MAP, I_SCENE, I_WIN, I_STD) = range(10)
+# brake map?, scene code, guard window, force std?, the IMM's four flags, then where the float
+# table holds the model's and the geometry's tuples, the IMM's float table and its Q (offset,
+# length), and from I_META on the IMM's int table (r × 11)
+(I_NS, I_BUF, I_R, I_L, I_CTRL, I_SENSOR, I_MAP, I_SCENE, I_WIN, I_STD, I_FL, I_PO, I_GO, I_IPO,
+ I_IPN, I_QO, I_QN, I_META) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17, 18, 19, 20
 # the float table: dt, tmax, eps, acc_eps, map's t_max and k, std scale, brake sigma, then the
 # scene's numbers (wall: point, normal, S (9), weight, margin, damping; sphere: centre, radius,
-# inside, weight, margin, damping; viscous: b)
+# inside, weight, margin, damping; viscous: b), then the tables above
 (F_DT, F_TMAX, F_EPS, F_ACC, F_MT, F_MK, F_SSCALE, F_BSIG, F_SC) = range(9)
+N_SCENE = 18  # the scene's slots
+# (one int and one float array: a numba call pays per argument, most for tuples)
 
 
 @njit
@@ -140,9 +145,17 @@ def _fk_from(theta: tuple, x0: tuple, G: tuple):
 
 
 @njit
-def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: bool, it, fp,
-          meta, ipar, Q, flags, P: tuple, G: tuple):
+def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: bool, it, fp):
     """One cycle (module docstring): the new state array with the telemetry block after it."""
+    a = it[I_PO]
+    P = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6])
+    a = it[I_GO]
+    G = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6], fp[a + 7],
+         fp[a + 8], fp[a + 9], fp[a + 10], fp[a + 11], fp[a + 12])
+    ipar = fp[it[I_IPO]:it[I_IPO] + it[I_IPN]]
+    Q = fp[it[I_QO]:it[I_QO] + it[I_QN]]
+    flags = (it[I_FL], it[I_FL + 1], it[I_FL + 2], it[I_FL + 3])
+    meta = it[I_META:I_META + 11 * it[I_R]].reshape((it[I_R], 11))
     ns = it[I_NS]
     b0 = it[I_BUF]
     r = it[I_R]
@@ -360,16 +373,22 @@ class CompiledCycle:
         self.profile = profile
         self.guarded = ctrl is not None
         window = step.observer.window if self.guarded else 1
-        self.it = np.array([self.ns, self.b0, r, L, int(ctrl is not None), int(step.user_force == "sensor"),
-                            int(bm is not None), code, window, int(not self.single)], dtype=np.int64)
         fp = [step.dt, ctrl.tmax if ctrl else 0.0, ctrl.eps if ctrl else 0.0, ctrl.acc_eps if ctrl else 0.0,
               bm.t_max if bm else 0.0, bm._k if bm else 0.0, imm.config.std_scale, imm.config.brake_sigma]
-        self.fp = np.array(fp + scene_par, dtype=float)
+        fp += scene_par + [0.0] * (N_SCENE - len(scene_par))
         self.P = step.dyn.P
         self.G = step.kin.G
+        offs = []
+        for part in (self.P, self.G, imm._fpar, imm._Q):
+            offs += [len(fp), len(part)]
+            fp += [float(v) for v in np.ravel(part)]
+        self.fp = np.array(fp, dtype=float)
+        head = [self.ns, self.b0, r, L, int(ctrl is not None), int(step.user_force == "sensor"),
+                int(bm is not None), code, window, int(not self.single), *imm._flags,
+                offs[0], offs[2], offs[4], offs[5], offs[6], offs[7]]
+        assert len(head) == I_META and imm._meta.shape == (r, 11)
+        self.it = np.array(head + imm._meta.ravel().tolist(), dtype=np.int64)
         self.needs_force = bool(self.it[I_SENSOR]) and self.guarded
-        # the kernel's constant arguments, in its order
-        self.args = (self.it, self.fp, imm._meta, imm._fpar, imm._Q, imm._flags, self.P, self.G)
         from .control_step import Command, Telemetry
 
         self.Command, self.Telemetry = Command, Telemetry
@@ -453,7 +472,7 @@ class CompiledCycle:
             force, have = mat3.ZERO3, False
         else:
             force, have = (float(f[0]), float(f[1]), float(f[2])), True
-        new = cycle(state.buf, float(meas.t), theta, F_d, force, have, *self.args)
+        new = cycle(state.buf, float(meas.t), theta, F_d, force, have, self.it, self.fp)
         v = new[self.ns:].tolist()
         if v[O_STATUS] != 0.0:
             self._fail(v[O_STATUS], theta)

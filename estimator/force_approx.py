@@ -87,13 +87,24 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
     c = mat3.matTvec(A, b)
     best = math.inf
     b0, b1, b2 = 0.0, 0.0, 0.0
+    # scratch reused by every pattern (a list or array made per pattern is a heap allocation:
+    # they were most of this function's time)
+    v = np.zeros(3)
+    free = np.zeros(3, dtype=np.bool_)
+    R = np.zeros(9)
+    r = np.zeros(3)
+    tc = np.zeros(3)
     # the all-free pattern (p = 26) first: if its solution is inside the box it is the optimum
     # of this convex problem and the other 26 patterns need not be tried
     for p in (26, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
               22, 23, 24, 25):
         s = (p % 3, (p // 3) % 3, p // 9)  # 0 lower, 1 upper, 2 free
-        v = [0.0, 0.0, 0.0]
-        free = [False, False, False]
+        for i in range(3):
+            v[i] = 0.0
+            free[i] = False
+            r[i] = 0.0
+        for k in range(9):
+            R[k] = 0.0
         for i in range(3):
             if s[i] == 0:
                 v[i] = lo[i]
@@ -102,8 +113,6 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
             else:
                 free[i] = True
         # masked system R τ = r
-        R = [0.0] * 9
-        r = [0.0, 0.0, 0.0]
         hadamard = 1.0
         for i in range(3):
             if free[i]:
@@ -131,7 +140,8 @@ def box_lsq(A: tuple, b: tuple, lo: tuple, hi: tuple) -> tuple:
                               g[2] if free[2] else 0.0))
         ok = True
         inside = True
-        tc = [t[0] + dt[0], t[1] + dt[1], t[2] + dt[2]]
+        for i in range(3):
+            tc[i] = t[i] + dt[i]
         for i in range(3):
             if not free[i]:
                 tc[i] = v[i]  # exactly on its bound (the inverse's identity rows may round)
