@@ -287,17 +287,28 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             C2[s, :, :] = 0.0
             age2[s] = 0
         elif age2[s] >= 0:
+            Ps = Phi[s]
+            Js = Jm[s]
+            P2 = Phi2[s]
+            Q2 = J2[s]
             for i in range(n):
-                for j in range(3):
-                    acc_p = 0.0
-                    acc_j = 0.0
-                    for c in range(cnt[i]):  # F's non-zeros, in column order
-                        m = nz[i, c]
-                        f_im = F[i, m]
-                        acc_p += f_im * Phi[s, m, j]
-                        acc_j += f_im * Jm[s, m, j]
-                    Phi2[s, i, j] = acc_p
-                    J2[s, i, j] = acc_j  # J⁻ for now
+                p0 = p1 = p2 = 0.0
+                q0 = q1 = q2 = 0.0
+                for c in range(cnt[i]):  # F's non-zeros, in column order
+                    m = nz[i, c]
+                    f_im = F[i, m]
+                    p0 += f_im * Ps[m, 0]
+                    p1 += f_im * Ps[m, 1]
+                    p2 += f_im * Ps[m, 2]
+                    q0 += f_im * Js[m, 0]
+                    q1 += f_im * Js[m, 1]
+                    q2 += f_im * Js[m, 2]
+                P2[i, 0] = p0
+                P2[i, 1] = p1
+                P2[i, 2] = p2
+                Q2[i, 0] = q0  # J⁻ for now
+                Q2[i, 1] = q1
+                Q2[i, 2] = q2
             age2[s] += 1
         else:
             continue

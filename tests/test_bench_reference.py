@@ -9,7 +9,8 @@ from tools.bench import markdown_of
 from tools.bench import run as bench_run
 from tools.bench.reference import STAGE_ESTIMATOR, machine_ref_us, stages_us
 
-STAGES = ("velocity_filter", "fk", "model", "estimator", "controller", "brake_map", "bus_io", "control_step")
+STAGES = ("velocity_filter", "fk", "model", "estimator", "controller", "brake_map", "bus_io", "control_step",
+          "control_step_python")
 
 
 def fake(args) -> dict:  # a bench of the registry's shape, for the dispatcher below
@@ -26,8 +27,10 @@ def test_stages_cover_one_cycle_and_the_whole_step_costs_at_least_its_biggest_st
     assert st["estimator_name"] == STAGE_ESTIMATOR
     for key in STAGES:
         assert 0.0 < st[key]["p50"] <= st[key]["p99"]
-    # the whole ControlStep does the estimator's and the controller's work, and more
+    # the whole ControlStep does the estimator's and the controller's work, and more; the Python
+    # stages do the same work with a dispatch per stage
     assert st["control_step"]["p50"] > max(st["estimator"]["p50"], st["controller"]["p50"])
+    assert st["control_step_python"]["p50"] > st["control_step"]["p50"]
 
 
 def test_every_bench_json_gets_the_reference_and_a_markdown_table(tmp_path, capsys):

@@ -4,10 +4,15 @@
   (a 3×3 solve and a 64-element dot, as the cycle's shapes are), timed in the same run; divide a
   bench's times by them to compare across days (``haptics bench offline --compare``);
 * ``stages_us``: the cost of each stage of one 1 kHz host cycle, on the same state a ControlStep
-  sees (S4 at 14 bits, the default estimator, its controller and the linear brake map): velocity
-  filter, forward kinematics, model terms, estimator, controller, brake map, and the bus I/O of one
-  cycle (encode and send a BRAKE_CMD, receive and decode an ENCODER frame on an in-process
-  virtual bus). Medians and p99 of ``samples`` cycles.
+  sees (S4 at 14 bits, the default estimator, its controller and the linear brake map). Forward
+  kinematics, model terms, estimator and controller are the compiled cycle's kernels
+  (``estimator.compiled_cycle``), each timed over ``REPEAT`` calls in a compiled loop and divided, so
+  that a Python call's dispatch, which they do not pay inside the cycle, is not counted; the
+  velocity filter (the paper observers' Kalman filter) and the brake map are the Python stages';
+  ``bus_io`` is one cycle's bus work (encode and send a BRAKE_CMD, receive and decode an ENCODER
+  frame on an in-process virtual bus); ``control_step`` the whole compiled step and
+  ``control_step_python`` the same cycle through the Python stages (``compiled=False``). Medians and
+  p99 of ``samples`` cycles.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import timeit
 import numpy as np
 
 #: the estimator whose cycle ``stages_us`` times (the daemon's default)
-STAGE_ESTIMATOR = "jkf_brake"
+STAGE_ESTIMATOR = "auto"
 
 
 def _median_us(fn, number: int, repeat: int) -> float:
@@ -46,14 +51,60 @@ def _pcts(ns: list[int]) -> dict[str, float]:
             "p99": round(s[min(len(s) - 1, int(0.99 * len(s)))] / 1e3, 2)}
 
 
+#: calls of a compiled stage per timed sample: a call from Python costs a few µs to dispatch, which
+#: the stage does not pay inside the compiled cycle
+REPEAT = 20
+
+
+def _stage_loops():
+    """Compiled loops that run one stage of the compiled cycle ``n`` times on the same inputs."""
+    from estimator._jit import njit
+    from estimator.dynamics import joint_terms
+    from estimator.force_approx import force_approx_kernel
+    from estimator.imm import _imm_kernel
+    from estimator.kinematics import fk
+
+    @njit(cache=False)
+    def fk_n(n, theta, x0, G):
+        r = 0.0
+        for _ in range(n):
+            r += fk(theta, x0, 1e-11, 50, G)[1][0]
+        return r
+
+    @njit(cache=False)
+    def terms_n(n, theta, qd, x, J, P, G):
+        r = 0.0
+        for _ in range(n):
+            r += joint_terms(theta, qd, x, J, P, G)[2][0]
+        return r
+
+    @njit(cache=False)
+    def imm_n(n, buf, age, meta, fpar, Q, flags, y, M, J, Jinv, Cqd, G, u, e, m_prev, dt):
+        r = 0.0
+        for _ in range(n):
+            r += _imm_kernel(buf, age, meta, fpar, Q, flags, y, M, J, Jinv, Cqd, G, u, e, True, m_prev,
+                             dt)[2][0]
+        return r
+
+    @njit(cache=False)
+    def control_n(n, qd, J, M, Cqd, G, tu, Fd, S, tmax, eps, acc):
+        r = 0.0
+        for _ in range(n):
+            r += force_approx_kernel(qd, J, M, Cqd, G, tu, Fd, S, tmax, eps, acc, (False, False, False))[0]
+        return r
+
+    return fk_n, terms_n, imm_n, control_n
+
+
 def stages_us(samples: int = 2000, estimator: str = STAGE_ESTIMATOR) -> dict[str, dict[str, float]]:
     """Per-stage cost of one host cycle (module docstring); each stage timed on its own."""
     import can
 
     from driver import protocol as p
+    from estimator import compiled_cycle as cc
     from estimator import mat3
     from estimator.assembly import build_step
-    from estimator.control_step import Measurement
+    from estimator.control_step import ControlStep, Measurement
     from estimator.scenario import paper_scenarios
     from estimator.sensing import Sensing
     from firmware_sim.offline import encoder_reading, run_scenario, scenario_params
@@ -64,34 +115,56 @@ def stages_us(samples: int = 2000, estimator: str = STAGE_ESTIMATOR) -> dict[str
     read = encoder_reading(sensing)
     thetas = [read(tuple(th)) for th in truth.theta]
     params = scenario_params(scn)
-    step = build_step(params, estimator, dt=scn.dt, bits=14, velocity=sensing.velocity_filter(scn.dt),
-                      controlled=True)
+    step = build_step(params, estimator, dt=scn.dt, bits=14, controlled=True)
+    if not step.compiled:
+        raise ValueError(f"stages_us: {estimator!r} does not run the compiled cycle")
+    ref = ControlStep(params, step.estimator, dt=scn.dt, controller=step.controller,
+                      brake_map=step.brake_map, compiled=False)
+    c = step._compiled
+    imm = c.imm
+    r, L = len(imm.modes), imm.L
+    fk_n, terms_n, imm_n, control_n = _stage_loops()
     vel_filter = sensing.velocity_filter(scn.dt)  # the paper observers' filter (the estimator has its own)
     clock = time.perf_counter_ns
-    cost: dict[str, list[int]] = {k: [] for k in ("velocity_filter", "fk", "model", "estimator",
-                                                   "controller", "brake_map", "bus_io", "control_step")}
+    keys = ("velocity_filter", "fk", "model", "estimator", "controller", "brake_map", "bus_io",
+            "control_step", "control_step_python")
+    cost: dict[str, list[float]] = {k: [] for k in keys}
+    F_d = (0.0, 0.0, 0.1)
     st = step.initial_state(Measurement(0.0, thetas[0]), scn.start)
+    sr = ref.initial_state(Measurement(0.0, thetas[0]), scn.start)
     vst = vel_filter.init(thetas[0])
     dev, host = (can.Bus(interface="virtual", channel="stages-ref"),
                  can.Bus(interface="virtual", channel="stages-ref"))
     cmd_msg = can.Message(arbitration_id=p.NodeIds().brake_cmd, is_extended_id=False, data=bytes(8))
+    n = REPEAT
     try:
         for k in range(1, min(samples + 1, len(thetas))):
             meas = Measurement(k * scn.dt, thetas[k])
+            th = tuple(map(float, meas.theta))
+            # this cycle's inputs, as the compiled cycle computes them
+            b = st.buf
+            xg = tuple((b[cc.X:cc.X + 3] + scn.dt * b[cc.XD:cc.XD + 3]).tolist())
+            qd = tuple(b[cc.RATE:cc.RATE + 3].tolist())
+            x, J = step.kin.fk_flat(th, xg)
+            terms = step.dyn.terms(th, qd, x, J)
+            age = b[cc.AGE:cc.AGE + r * L].astype(np.int64).reshape(r, L)
+            ta = tuple(b[cc.TA:cc.TA + 6].tolist())
+            tau_hat = st.obs.inner.tau if k > 1 else mat3.ZERO3
+            fl = c.fp
             t0 = clock()
             vst, _ = vel_filter.step(vst, meas.theta, scn.dt)
             t1 = clock()
-            x, J = step.kin.fk_flat(meas.theta, st.x)
+            fk_n(n, th, xg, c.G)
             t2 = clock()
-            qd = step.observer.rate(st.obs) if step.joint_state else st.xdot
-            terms = step.dyn.terms(meas.theta, qd, x, J)
+            terms_n(n, th, qd, x, J, c.P, c.G)
             t3 = clock()
-            obs, tau_hat = step.observer.step(st.obs, terms, st.tau_applied, scn.dt)
+            imm_n(n, b[c.b0:c.ns], age, imm._meta, imm._fpar, imm._Q, imm._flags, th, terms.M, J, terms.Jinv,
+                  terms.Cqd, terms.G, ta[:3], ta[3:], qd, scn.dt)
             t4 = clock()
-            F_hat = mat3.matTvec(J, tau_hat)
-            tau_cmd, _ = step._control(terms, x, st.xdot, meas.t, F_hat, tau_hat, (0.0, 0.0, 0.1))
+            control_n(n, qd, J, terms.M, terms.Cqd, terms.G, tau_hat, F_d, mat3.IDENTITY, fl[cc.F_TMAX],
+                      fl[cc.F_EPS], fl[cc.F_ACC])
             t5 = clock()
-            step.brake_map.step(st.brake, tuple(abs(t) for t in tau_cmd))
+            ref.brake_map.step(sr.brake, tuple(abs(t) for t in tau_hat))
             t6 = clock()
             cmd_msg.data = bytearray(p.encode_brake_cmd(p.BrakeCommand((0.1, 0.2, 0.0), k & 0xFF)))
             host.send(cmd_msg)
@@ -102,12 +175,15 @@ def stages_us(samples: int = 2000, estimator: str = STAGE_ESTIMATOR) -> dict[str
                 p.decode_angles(p.decode_encoder(bytes(m.data)).counts, 14)
             dev.recv(0.0)
             t7 = clock()
-            st, _, _ = step.step(st, meas, (0.0, 0.0, 0.1))
+            st, _, _ = step.step(st, meas, F_d)
             t8 = clock()
-            for key, a, b in (("velocity_filter", t0, t1), ("fk", t1, t2), ("model", t2, t3),
-                              ("estimator", t3, t4), ("controller", t4, t5), ("brake_map", t5, t6),
-                              ("bus_io", t6, t7), ("control_step", t7, t8)):
-                cost[key].append(b - a)
+            sr, _, _ = ref.step(sr, meas, F_d)
+            t9 = clock()
+            for key, a, z, per in (("velocity_filter", t0, t1, 1), ("fk", t1, t2, n), ("model", t2, t3, n),
+                                   ("estimator", t3, t4, n), ("controller", t4, t5, n),
+                                   ("brake_map", t5, t6, 1), ("bus_io", t6, t7, 1),
+                                   ("control_step", t7, t8, 1), ("control_step_python", t8, t9, 1)):
+                cost[key].append((z - a) / per)
     finally:
         dev.shutdown()
         host.shutdown()
