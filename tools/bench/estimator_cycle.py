@@ -6,8 +6,10 @@ model terms, estimator — beside the same cycle with the Kalman velocity filter
 observer. ``jkf_brake`` runs as the daemon runs it, behind the still-joint guard with the
 force-approximation controller and the linear brake map (its held-joint test is part of its step;
 the whole cycle then includes the controller), and so does ``auto`` (estimator/imm.py: the three
-rules as the modes of one IMM filter, in one compiled call). The estimator's budget is p99 ≤ 100 µs
-per cycle (it runs inside the daemon's 1 kHz loop).
+rules as the modes of one IMM filter, in one compiled call). The whole cycle of the joint-state
+estimators is the compiled cycle (estimator/compiled_cycle.py); the estimator-only column is the
+estimator's own Python call, which returns its state as arrays (a cost the compiled cycle does not
+pay). The estimator's budget is p99 ≤ 100 µs per cycle (it runs inside the daemon's 1 kHz loop).
 """
 
 from __future__ import annotations
@@ -34,21 +36,26 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[int]]:
-    """(whole-cycle ns, estimator-only ns) per sample."""
-    st = step.initial_state(Measurement(0.0, thetas[0]))
-    obs = step.observer
-    whole, own = [], []
+    """(whole-cycle ns, estimator-only ns) per sample, in two passes over the same samples: the
+    whole cycles alone, as the daemon runs them, then the estimator's own step on each cycle's
+    state (the Python call of the estimator, on the model terms of that cycle)."""
     clock = time.perf_counter_ns
+    st = step.initial_state(Measurement(0.0, thetas[0]))
+    whole = []
     for k in range(1, len(thetas)):
         t0 = clock()
         st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
         whole.append(clock() - t0)
-        # the estimator alone, on this cycle's model terms (same state again: a pure function)
+    st = step.initial_state(Measurement(0.0, thetas[0]))
+    obs = step.observer
+    own = []
+    for k in range(1, len(thetas)):
+        st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
         ob, ta = st.obs, st.tau_applied  # (decoded from the compiled cycle's array: not timed)
         terms = step.dyn.terms(thetas[k], obs.rate(ob) if step.joint_state else (0.0,) * 3,
                                st.x, step.kin.jacobian_flat(st.x))
         t0 = clock()
-        obs.step(ob, terms, ta, dt)
+        obs.step(ob, terms, ta, dt)  # a pure function: the same state again
         own.append(clock() - t0)
     return whole, own
 
@@ -73,6 +80,7 @@ def run(args) -> dict:
     for name, step in cases.items():
         whole, own = _cycle(step, th, dt)
         out["cost_us"][name] = {"estimator": _percentiles(own), "control_step": _percentiles(whole)}
-    out["within_budget"] = all(c["estimator"]["p99"] <= BUDGET_P99_US
+    # the budget is the whole cycle's (what the daemon's loop pays)
+    out["within_budget"] = all(c["control_step"]["p99"] <= BUDGET_P99_US
                                for n, c in out["cost_us"].items() if n in JOINT_STATE)
     return out
