@@ -12,9 +12,11 @@ same kernels in the same order, inside one compiled function on one flat state a
     linear brake map → the torques the host expects → singularity, held joints, F̂'s std.
 
 It covers the daemon's assemblies (``estimator.assembly.build_step``): a joint-state estimator
-(``jkf``, ``jkf_rate``, ``jkf_brake``, ``auto``), no controller or ``ForceApproximation``, a built-in
-scene (none, profile, wall, sphere, viscous) and the linear brake map or none. Anything else — a
-user's controller or scene, the hysteresis compensator, a velocity filter and an observer —
+(``jkf``, ``jkf_rate``, ``jkf_brake``, ``auto``: :func:`cycle`) or a paper observer (``ndo``,
+``momentum``, ``momentum_lead``) behind the Kalman velocity filter or with ideal θ̇
+(:func:`cycle_observer`); no controller or ``ForceApproximation``; a built-in scene (none,
+profile, wall, sphere, viscous); the linear brake map or none. Anything else — a user's
+controller or scene, the hysteresis compensator, the finite-difference filter, the augmented KF —
 runs the Python stages, which stay the readable reference; ``tests/test_compiled_cycle.py``
 finds both equal. Every array the kernel returns is new: the step stays a pure function.
 """
@@ -145,6 +147,69 @@ def _fk_from(theta: tuple, x0: tuple, G: tuple):
 
 
 @njit
+def _tail(new, o: int, t: float, it, fp, x: tuple, J: tuple, Jinv: tuple, M: tuple, Cqd: tuple, Gv: tuple,
+          qd: tuple, tau_hat: tuple, free: tuple, F_d: tuple, force: tuple, have_force: bool) -> int:
+    """The stages after the estimator (ControlStep's 5 and 6, and the telemetry): scene and force
+    approximation, the other user-force input, the linear brake map, the torques the host expects
+    next, the held joints; writes ``new`` (telemetry at ``o``), returns the "computed" bits."""
+    ctrl = it[I_CTRL] != 0
+    eps = fp[F_EPS]
+    F_hat = mat3.matTvec(J, tau_hat)
+    xdot = mat3.matvec(Jinv, qd)
+    tau_cmd = mat3.ZERO3
+    F_disp = mat3.ZERO3
+    Fd_out = F_d
+    have = 0
+    if ctrl:
+        code = it[I_SCENE]
+        tmax, acc = fp[F_TMAX], fp[F_ACC]
+        sensor = it[I_SENSOR] != 0
+        # the main input and the other one (the same state, for the telemetry)
+        Fm = force if sensor else F_hat
+        Fd_out, S = _scene(code, fp, x, xdot, Fm, F_d)
+        tu = mat3.matTvec(Jinv, Fm) if sensor else tau_hat
+        tau_cmd = force_approx_kernel(qd, J, M, Cqd, Gv, tu, Fd_out, S, tmax, eps, acc, free)
+        F_disp = mat3.matTvec(J, tau_cmd)
+        if have_force:
+            Fa = F_hat if sensor else force
+            Fd_a, Sa = _scene(code, fp, x, xdot, Fa, Fd_out)
+            tua = tau_hat if sensor else mat3.matTvec(Jinv, Fa)
+            tau_alt = force_approx_kernel(qd, J, M, Cqd, Gv, tua, Fd_a, Sa, tmax, eps, acc, free)
+            F_alt = mat3.matTvec(J, tau_alt)
+            for i in range(3):
+                new[o + O_ALT + i] = F_alt[i]
+            have |= 1
+    mag = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
+    if it[I_MAP] != 0:
+        tm, km = fp[F_MT], fp[F_MK]
+        mag = (min(mag[0], tm), min(mag[1], tm), min(mag[2], tm))
+        for i in range(3):
+            new[BRK + i] = mag[i]
+            new[o + O_CUR + i] = km * min(abs(tau_cmd[i]), tm)
+        signed = _expected(mag, qd, tau_cmd, STILL_EPS)
+    else:
+        signed = tau_cmd
+    for i in range(3):
+        new[TA + i] = mag[i]
+        new[TA + 3 + i] = signed[i]
+    if ctrl:
+        have |= 4
+        for i in range(3):
+            new[o + O_HELD + i] = 1.0 if new[STILL + i] > 0.0 else 0.0
+    for i in range(3):
+        new[X + i] = x[i]
+        new[XD + i] = xdot[i]
+    new[T] = t
+    vals = (qd, x, tau_hat, F_hat, Fd_out, tau_cmd, F_disp)
+    for j in range(7):
+        v = vals[j]
+        for i in range(3):
+            new[o + 3 * j + i] = v[i]
+    new[o + O_SING] = singularity(J, Jinv)
+    return have
+
+
+@njit
 def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: bool, it, fp):
     """One cycle (module docstring): the new state array with the telemetry block after it."""
     a = it[I_PO]
@@ -162,7 +227,6 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
     L = it[I_L]
     ctrl = it[I_CTRL] != 0
     dtn = fp[F_DT]
-    eps = fp[F_EPS]
     new = np.empty(ns + N_OUT)
     o = ns  # telemetry offset
     for k in range(N_OUT):
@@ -241,48 +305,7 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
         return new
     any_free = ctrl and release and (doubt[0] or doubt[1] or doubt[2])
     free = doubt if any_free else (False, False, False)
-    F_hat = mat3.matTvec(J, tau_hat)
-    xdot = mat3.matvec(Jinv, qd)
-    tau_cmd = mat3.ZERO3
-    F_disp = mat3.ZERO3
-    Fd_out = F_d
-    have = 0
-    if ctrl:
-        code = it[I_SCENE]
-        tmax, acc = fp[F_TMAX], fp[F_ACC]
-        sensor = it[I_SENSOR] != 0
-        # the main input and the other one (the same state, for the telemetry)
-        Fm = force if sensor else F_hat
-        Fd_out, S = _scene(code, fp, x, xdot, Fm, F_d)
-        tu = mat3.matTvec(Jinv, Fm) if sensor else tau_hat
-        tau_cmd = force_approx_kernel(qd, J, M, Cqd, Gv, tu, Fd_out, S, tmax, eps, acc, free)
-        F_disp = mat3.matTvec(J, tau_cmd)
-        if have_force:
-            Fa = F_hat if sensor else force
-            Fd_a, Sa = _scene(code, fp, x, xdot, Fa, Fd_out)
-            tua = tau_hat if sensor else mat3.matTvec(Jinv, Fa)
-            tau_alt = force_approx_kernel(qd, J, M, Cqd, Gv, tua, Fd_a, Sa, tmax, eps, acc, free)
-            F_alt = mat3.matTvec(J, tau_alt)
-            for i in range(3):
-                new[o + O_ALT + i] = F_alt[i]
-            have |= 1
-    mag = (abs(tau_cmd[0]), abs(tau_cmd[1]), abs(tau_cmd[2]))
-    if it[I_MAP] != 0:
-        tm, km = fp[F_MT], fp[F_MK]
-        mag = (min(mag[0], tm), min(mag[1], tm), min(mag[2], tm))
-        for i in range(3):
-            new[BRK + i] = mag[i]
-            new[o + O_CUR + i] = km * min(abs(tau_cmd[i]), tm)
-        signed = _expected(mag, qd, tau_cmd, STILL_EPS)
-    else:
-        signed = tau_cmd
-    for i in range(3):
-        new[TA + i] = mag[i]
-        new[TA + 3 + i] = signed[i]
-    if ctrl:
-        have |= 4
-        for i in range(3):
-            new[o + O_HELD + i] = 1.0 if new[STILL + i] > 0.0 else 0.0
+    have = _tail(new, ns, t, it, fp, x, J, Jinv, M, Cqd, Gv, qd, tau_hat, free, F_d, force, have_force)
     if it[I_STD] != 0:
         have |= 2
         hh = (new[o + O_HELD] != 0.0, new[o + O_HELD + 1] != 0.0, new[o + O_HELD + 2] != 0.0)
@@ -290,16 +313,184 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
                          abs(state[TA + 2]), fp[F_SSCALE], fp[F_BSIG])
         for i in range(3):
             new[o + O_STD + i] = std[i]
-    for i in range(3):
-        new[X + i] = x[i]
-        new[XD + i] = xdot[i]
-    new[T] = t
-    vals = (qd, x, tau_hat, F_hat, Fd_out, tau_cmd, F_disp)
-    for j in range(7):
-        v = vals[j]
+    new[o + O_HAVE] = float(have)
+    return new
+
+
+# ------------------------------------------------------------------ the paper observers' cycle
+# the state array after BRK: the velocity filter's (θ, θ̇, P11, P12, P22) per joint, then the
+# observer's state (ndo: z; momentum: S, r, β of the previous sample; momentum_lead: S, r, prev)
+VEL, OBS, NS_VEL = 37, 52, 61
+# observer and velocity-filter codes (in the int table's I_R and I_L slots)
+OBS_NDO, OBS_MOMENTUM, OBS_LEAD = 0, 1, 2
+VEL_IDEAL, VEL_KALMAN = 0, 1
+# their numbers, from the float table's I_IPO offset: gain, c_d, the filter's q, r, dt, Q11, Q12, Q22
+G_GAIN, G_CD, G_Q, G_R, G_DT, G_Q11, G_Q12, G_Q22 = range(8)
+TWO_PI = 2.0 * math.pi
+
+
+@njit
+def _remainder(x: float, y: float) -> float:
+    """``math.remainder`` (IEEE 754 remainder, CPython's algorithm: exact), which numba lacks."""
+    absx, absy = abs(x), abs(y)
+    m = np.fmod(absx, absy)
+    c = absy - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:  # half-way: the even multiple
+        r = m - 2.0 * np.fmod(0.5 * (absx - m), absy)
+    return math.copysign(1.0, x) * r
+
+
+@njit
+def _kalman_joint(vs, i: int, new, z: float, T: float, Q11: float, Q12: float, Q22: float, R: float) -> float:
+    """``kalman._joint_step`` on joint i's slots (read from ``vs``, written to ``new``): its rate."""
+    b = VEL + 5 * i
+    th, w, p11, p12, p22 = vs[b], vs[b + 1], vs[b + 2], vs[b + 3], vs[b + 4]
+    th = th + T * w
+    p11, p12, p22 = p11 + T * (2.0 * p12 + T * p22) + Q11, p12 + T * p22 + Q12, p22 + Q22
+    y = _remainder(z - th, TWO_PI)
+    S = p11 + R
+    k1, k2 = p11 / S, p12 / S
+    a = 1.0 - k1
+    new[b] = th + k1 * y
+    new[b + 1] = w + k2 * y
+    new[b + 2] = a * a * p11 + k1 * k1 * R
+    new[b + 3] = a * (p12 - k2 * p11) + k1 * k2 * R
+    new[b + 4] = k2 * (k2 * p11 - 2.0 * p12) + p22 + k2 * k2 * R
+    return new[b + 1]
+
+
+@njit
+def _observer(kind: int, gp, st, new, M: tuple, Cqd: tuple, CcorT: tuple, Gv: tuple, qd: tuple,
+              tau_a: tuple, dt: float) -> tuple:
+    """``observers.NDO`` / ``MomentumObserver`` / ``MomentumLeadObserver``.step (the same
+    arithmetic) on the state at OBS (read from ``st``, written to ``new``): τ̂."""
+    o = OBS
+    cd = gp[G_CD]
+    if kind == OBS_NDO:
+        c = gp[G_GAIN]
+        p = (c * qd[0], c * (qd[0] + qd[1]), c * (qd[0] + qd[1] + qd[2]))
+        Mi = mat3.inv(M)
+        r0 = (Mi[0], Mi[1], Mi[2])
+        r1 = (r0[0] + Mi[3], r0[1] + Mi[4], r0[2] + Mi[5])
+        r2 = (r1[0] + Mi[6], r1[1] + Mi[7], r1[2] + Mi[8])
+        L = (c * r0[0], c * r0[1], c * r0[2], c * r1[0], c * r1[1], c * r1[2], c * r2[0], c * r2[1],
+             c * r2[2])
+        u = (Cqd[0] + Gv[0] - tau_a[0] - p[0], Cqd[1] + Gv[1] - tau_a[1] - p[1],
+             Cqd[2] + Gv[2] - tau_a[2] - p[2])
+        Lu = mat3.matvec(L, u)
+        rhs = (st[o] + dt * Lu[0], st[o + 1] + dt * Lu[1], st[o + 2] + dt * Lu[2])
+        A = mat3.add_diag(mat3.scale(L, dt), 1.0)
+        zn = mat3.solve(A, rhs)
         for i in range(3):
-            new[o + 3 * j + i] = v[i]
-    new[o + O_SING] = singularity(J, Jinv)
+            new[o + i] = zn[i]
+        return (zn[0] + p[0], zn[1] + p[1], zn[2] + p[2])
+    p = mat3.matvec(M, qd)
+    b = (CcorT[0] - Gv[0] - cd * qd[0], CcorT[1] - Gv[1] - cd * qd[1], CcorT[2] - Gv[2] - cd * qd[2])
+    if kind == OBS_MOMENTUM:
+        K = gp[G_GAIN]
+        inc = (dt * (tau_a[0] + 0.5 * (b[0] + st[o + 6])), dt * (tau_a[1] + 0.5 * (b[1] + st[o + 7])),
+               dt * (tau_a[2] + 0.5 * (b[2] + st[o + 8])))
+        k = K / (1.0 + K * dt)
+        r = (k * (p[0] - st[o] - inc[0]), k * (p[1] - st[o + 1] - inc[1]), k * (p[2] - st[o + 2] - inc[2]))
+        for i in range(3):
+            new[o + i] = st[o + i] + inc[i] + dt * r[i]
+            new[o + 3 + i] = r[i]
+            new[o + 6 + i] = b[i]
+        return r
+    K = 1.0 / dt  # momentum_lead: K·dt = 1 on the step's own interval
+    cur = (tau_a[0] + b[0] + st[o + 3], tau_a[1] + b[1] + st[o + 4], tau_a[2] + b[2] + st[o + 5])
+    S = (st[o] + 0.5 * dt * (cur[0] + st[o + 6]), st[o + 1] + 0.5 * dt * (cur[1] + st[o + 7]),
+         st[o + 2] + 0.5 * dt * (cur[2] + st[o + 8]))
+    r = (K * (p[0] - S[0]), K * (p[1] - S[1]), K * (p[2] - S[2]))
+    for i in range(3):
+        new[o + i] = S[i]
+        new[o + 3 + i] = r[i]
+        new[o + 6 + i] = cur[i]
+    return r
+
+
+@njit
+def cycle_observer(state, t: float, theta: tuple, theta_dot: tuple, F_d: tuple, force: tuple,
+                   have_force: bool, it, fp):
+    """One cycle with a velocity filter (or ideal θ̇) and a paper observer (ControlStep's stages
+    for a non-joint-state estimator): the new state array with the telemetry block after it."""
+    a = it[I_PO]
+    P = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6])
+    a = it[I_GO]
+    G = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6], fp[a + 7],
+         fp[a + 8], fp[a + 9], fp[a + 10], fp[a + 11], fp[a + 12])
+    gp = fp[it[I_IPO]:it[I_IPO] + it[I_IPN]]
+    ns = it[I_NS]
+    ctrl = it[I_CTRL] != 0
+    dtn = fp[F_DT]
+    new = np.empty(ns + N_OUT)
+    for k in range(ns):
+        new[k] = state[k]
+    o = ns
+    for k in range(N_OUT):
+        new[o + k] = 0.0
+    dt = t - state[T]
+    h = dtn * max(1.0, float(round(dt / dtn)))
+    if it[I_L] == VEL_KALMAN:
+        if h == gp[G_DT]:
+            Q11, Q12, Q22 = gp[G_Q11], gp[G_Q12], gp[G_Q22]
+        else:  # a late or missing frame: predict over the real interval (kalman.process_noise)
+            q = gp[G_Q]
+            Q11, Q12, Q22 = q * math.pow(h, 3.0) / 3.0, q * math.pow(h, 2.0) / 2.0, q * h
+        R = gp[G_R]
+        qd = (_kalman_joint(state, 0, new, theta[0], h, Q11, Q12, Q22, R),
+              _kalman_joint(state, 1, new, theta[1], h, Q11, Q12, Q22, R),
+              _kalman_joint(state, 2, new, theta[2], h, Q11, Q12, Q22, R))
+    else:
+        qd = theta_dot
+    xp = _v3(state, X)
+    vp = _v3(state, XD)
+    st, x, J, _ = _fk_from(theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]), G)
+    if st != OK:
+        st, x, J, _ = _fk_from(theta, HOME, G)
+        if st != OK:
+            new[o + O_STATUS] = 1.0
+            return new
+    st, Jinv, M, Cqd, CcorT, Gv, _ = joint_terms(theta, qd, x, J, P, G)
+    if st != OK:
+        new[o + O_STATUS] = 2.0
+        return new
+    # the still-joint guard (observers.StillJointGuard): still = |θ̇| ≤ eps with a brake torque
+    ta = (state[TA + 3], state[TA + 4], state[TA + 5])  # the signed torques the host expects
+    still = [False, False, False]
+    fed = [ta[0], ta[1], ta[2]]
+    if ctrl:
+        for i in range(3):
+            still[i] = abs(qd[i]) <= STILL_EPS and ta[i] != 0.0
+            if still[i]:
+                fed[i] = 0.0
+    s = _observer(it[I_R], gp, state, new, M, Cqd, CcorT, Gv, qd, (fed[0], fed[1], fed[2]), h)
+    tau_hat = s
+    if ctrl:
+        w = it[I_WIN]
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            hb = HIST + HISTORY * i
+            if still[i]:
+                n = state[STILL + i] + 1.0
+                last = state[hb + HISTORY - 1]
+                prior = last + (last - state[hb + HISTORY - 1 - w]) / w * n
+                u = abs(ta[i])
+                out[i] = min(max(prior, s[i] - u), s[i] + u)
+                new[STILL + i] = n
+            else:
+                out[i] = s[i]
+                for k in range(HISTORY - 1):
+                    new[hb + k] = state[hb + k + 1]
+                new[hb + HISTORY - 1] = s[i]
+                new[STILL + i] = 0.0
+        tau_hat = (out[0], out[1], out[2])
+    have = _tail(new, ns, t, it, fp, x, J, Jinv, M, Cqd, Gv, qd, tau_hat, (False, False, False), F_d,
+                 force, have_force)
     new[o + O_HAVE] = float(have)
     return new
 
@@ -340,8 +531,13 @@ class CompiledState:
         return v if kind == "both" else (v[:3] if kind == "magnitudes" else v[3:])
 
     @property
-    def vel(self) -> None:
-        return None
+    def vel(self) -> tuple | None:
+        """The velocity filter's state (``kalman.KalmanVelocity``'s), None without one."""
+        cc = self._cc
+        if cc.kind != "observer" or cc.step_.velocity is None:
+            return None
+        v = self.buf[VEL:VEL + 15].tolist()
+        return tuple(tuple(v[5 * i:5 * i + 5]) for i in range(3))
 
     @property
     def brake(self) -> mat3.Vec3 | None:
@@ -355,18 +551,13 @@ class CompiledState:
 class CompiledCycle:
     """The tables of one ControlStep's compiled cycle, and its Python edges (module docstring)."""
 
-    def __init__(self, step, imm, code: int, scene_par: list[float], profile) -> None:
-        from .imm import _END
-
+    def __init__(self, step, imm, code: int, scene_par: list[float], profile, obs_par=None) -> None:
+        """``imm``: the IMM (or one rule as a one-mode IMM) of a joint-state estimator; else None and
+        ``obs_par`` = (observer code, velocity code, its numbers) for a paper observer."""
         self.step_ = step
         self.imm = imm
-        self.single = imm is not step.estimator  # one jump-KF rule as a one-mode IMM
         est = step.estimator
-        self.brake_input = ("both" if not self.single else
-                            "magnitudes" if est.brakes_in_model else "signed")
-        r, L = len(imm.modes), imm.L
-        self.b0 = AGE + r * L
-        self.ns = self.b0 + imm.size
+        self.kind = "imm" if imm is not None else "observer"
         ctrl = step.controller
         bm = step.brake_map
         self.has_map = bm is not None
@@ -374,25 +565,42 @@ class CompiledCycle:
         self.guarded = ctrl is not None
         window = step.observer.window if self.guarded else 1
         fp = [step.dt, ctrl.tmax if ctrl else 0.0, ctrl.eps if ctrl else 0.0, ctrl.acc_eps if ctrl else 0.0,
-              bm.t_max if bm else 0.0, bm._k if bm else 0.0, imm.config.std_scale, imm.config.brake_sigma]
+              bm.t_max if bm else 0.0, bm._k if bm else 0.0, imm.config.std_scale if imm else 0.0,
+              imm.config.brake_sigma if imm else 0.0]
         fp += scene_par + [0.0] * (N_SCENE - len(scene_par))
         self.P = step.dyn.P
         self.G = step.kin.G
+        if imm is not None:
+            from .imm import _END
+
+            self.single = imm is not est  # one jump-KF rule as a one-mode IMM
+            self.brake_input = ("both" if not self.single else
+                                "magnitudes" if est.brakes_in_model else "signed")
+            r, L = len(imm.modes), imm.L
+            self.b0 = AGE + r * L
+            self.ns = self.b0 + imm.size
+            parts, flags, meta = (self.P, self.G, imm._fpar, imm._Q), imm._flags, imm._meta
+            std = not self.single
+            assert int(imm._meta[-1, _END]) + 2 * r == imm.size
+        else:
+            self.single, self.brake_input = False, "signed"
+            r, L = obs_par[0], obs_par[1]  # the observer's and the velocity filter's codes
+            self.b0 = self.ns = NS_VEL
+            parts, flags, meta, std = (self.P, self.G, obs_par[2], ()), (0, 0, 0, 0), np.zeros((0, 11)), False
         offs = []
-        for part in (self.P, self.G, imm._fpar, imm._Q):
+        for part in parts:
             offs += [len(fp), len(part)]
             fp += [float(v) for v in np.ravel(part)]
         self.fp = np.array(fp, dtype=float)
         head = [self.ns, self.b0, r, L, int(ctrl is not None), int(step.user_force == "sensor"),
-                int(bm is not None), code, window, int(not self.single), *imm._flags,
+                int(bm is not None), code, window, int(std), *flags,
                 offs[0], offs[2], offs[4], offs[5], offs[6], offs[7]]
-        assert len(head) == I_META and imm._meta.shape == (r, 11)
-        self.it = np.array(head + imm._meta.ravel().tolist(), dtype=np.int64)
+        assert len(head) == I_META and meta.shape[1] == 11
+        self.it = np.array(head + np.asarray(meta, dtype=np.int64).ravel().tolist(), dtype=np.int64)
         self.needs_force = bool(self.it[I_SENSOR]) and self.guarded
         from .control_step import Command, Telemetry
 
         self.Command, self.Telemetry = Command, Telemetry
-        assert int(imm._meta[-1, _END]) + 2 * r == imm.size
 
     @classmethod
     def for_step(cls, step) -> CompiledCycle | None:
@@ -401,20 +609,33 @@ class CompiledCycle:
         from .hysteresis import LinearBrakeMap
         from .imm import AutoIMM, IMMConfig
         from .jump_kf import BrakeAwareJumpKF, JumpKF
-        from .observers import StillJointGuard
+        from .kalman import KalmanVelocity
+        from .observers import NDO, MomentumLeadObserver, MomentumObserver, StillJointGuard
         from .scenes import ProfileScene, Sphere, Viscous, Wall
 
         est = step.estimator
+        obs_par = None
         if type(est) is AutoIMM:
             imm = est
         elif type(est) in (JumpKF, BrakeAwareJumpKF):
             imm = AutoIMM(est.c_d, est.bits, est.dt, IMMConfig(modes=(est.name,), leave=(0.0,),
                                                                held_rule="brake", release_rule="brake"),
                           modes=(est,))
+        elif type(est) in (NDO, MomentumObserver, MomentumLeadObserver):
+            imm = None
+            vel = step.velocity
+            if vel is None:
+                vcode, vpar = VEL_IDEAL, [0.0] * 6
+            elif type(vel) is KalmanVelocity:
+                vcode, vpar = VEL_KALMAN, [vel.q, vel.r, vel.dt, *vel._Q]
+            else:
+                return None
+            ocode = {NDO: OBS_NDO, MomentumObserver: OBS_MOMENTUM, MomentumLeadObserver: OBS_LEAD}[type(est)]
+            obs_par = (ocode, vcode, [est.gain, getattr(est, "c_d", 0.0), *vpar])
         else:
             return None
-        if step.velocity is not None or (step.brake_map is not None
-                                         and type(step.brake_map) is not LinearBrakeMap):
+        if (imm is not None and step.velocity is not None) or (
+                step.brake_map is not None and type(step.brake_map) is not LinearBrakeMap):
             return None
         ctrl = step.controller
         if ctrl is not None and (type(ctrl) is not ForceApproximation
@@ -437,18 +658,28 @@ class CompiledCycle:
             code, par = SCENE_VISCOUS, [sc.b]
         else:
             return None
-        return cls(step, imm, code, [float(v) for v in par], profile)
+        return cls(step, imm, code, [float(v) for v in par], profile, obs_par)
 
     def initial_state(self, meas, x_guess) -> CompiledState:
         step = self.step_
         x, J = step.kin.fk_flat(meas.theta, x_guess)
-        terms = step.dyn.terms(meas.theta, mat3.ZERO3, x, J)
-        xdot = mat3.matvec(terms.Jinv, mat3.ZERO3)
-        s0 = self.imm.init(terms)
+        ideal = self.kind == "observer" and step.velocity is None
+        if ideal and meas.theta_dot is None:
+            raise ValueError("ideal sensing needs θ̇ in the measurement (no velocity filter)")
+        qd = tuple(map(float, meas.theta_dot)) if ideal else mat3.ZERO3
+        terms = step.dyn.terms(meas.theta, qd, x, J)
+        xdot = mat3.matvec(terms.Jinv, qd)
         b = np.zeros(self.ns)
         b[X:X + 3] = x
         b[XD:XD + 3] = xdot
         b[T] = meas.t
+        if self.kind == "observer":
+            if step.velocity is not None:
+                b[VEL:VEL + 15] = np.ravel(step.velocity.init(meas.theta))
+            s0 = np.concatenate([np.ravel(v) for v in step.estimator.init(terms)])  # (ndo: z only)
+            b[OBS:OBS + len(s0)] = s0
+            return CompiledState(b, self)
+        s0 = self.imm.init(terms)
         b[RATE:RATE + 3] = s0.rate
         b[HPRE:HPRE + 3] = s0.held_pre
         b[BYB] = float(s0.by_belief)
@@ -472,7 +703,17 @@ class CompiledCycle:
             force, have = mat3.ZERO3, False
         else:
             force, have = (float(f[0]), float(f[1]), float(f[2])), True
-        new = cycle(state.buf, float(meas.t), theta, F_d, force, have, self.it, self.fp)
+        if self.kind == "imm":
+            new = cycle(state.buf, float(meas.t), theta, F_d, force, have, self.it, self.fp)
+        else:
+            qd = meas.theta_dot
+            if qd is not None:
+                qd = (float(qd[0]), float(qd[1]), float(qd[2]))
+            elif self.step_.velocity is None:
+                raise ValueError("ideal sensing needs θ̇ in the measurement (no velocity filter)")
+            else:
+                qd = mat3.ZERO3
+            new = cycle_observer(state.buf, float(meas.t), theta, qd, F_d, force, have, self.it, self.fp)
         v = new[self.ns:].tolist()
         if v[O_STATUS] != 0.0:
             self._fail(v[O_STATUS], theta)
@@ -497,13 +738,23 @@ class CompiledCycle:
         """The estimator's (and guard's) state as the Python stages keep it."""
         from .imm import IMMState
         from .jump_kf import JumpKFState
-        from .observers import GuardState
+        from .observers import GuardState, LeadState, MomentumState, NDOState
 
+        v = buf.tolist()
+        if self.kind == "observer":
+            o = OBS
+            c = self.it[I_R]
+            inner = (NDOState(tuple(v[o:o + 3])) if c == OBS_NDO else
+                     (MomentumState if c == OBS_MOMENTUM else LeadState)(
+                         tuple(v[o:o + 3]), tuple(v[o + 3:o + 6]), tuple(v[o + 6:o + 9])))
+            if not self.guarded:
+                return inner
+            hist = tuple(tuple(v[HIST + HISTORY * i:HIST + HISTORY * (i + 1)]) for i in range(3))
+            return GuardState(inner, hist, tuple(int(x) for x in v[STILL:STILL + 3]))
         imm = self.imm
         r, L = len(imm.modes), imm.L
         age = buf[AGE:self.b0].astype(np.int64).reshape(r, L)
         ib = buf[self.b0:self.ns].copy()
-        v = buf.tolist()
         rel = v[IREL] != 0.0
         inner = IMMState(ib, age, tuple(v[ITAU:ITAU + 3]), tuple(v[RATE:RATE + 3]), tuple(v[ICOV:ICOV + 9]),
                          tuple(x != 0.0 for x in v[HPRE:HPRE + 3]), v[BYB] != 0.0,

@@ -16,6 +16,7 @@ import pytest
 from driver.protocol import decode_wire
 from estimator.assembly import build_step
 from estimator.control_step import Measurement
+from estimator.kalman import KalmanVelocity
 from estimator.params import PAPER
 from estimator.scenario import paper_scenarios
 from estimator.scenes import ProfileScene, Sphere, Viscous, Wall
@@ -32,12 +33,27 @@ SCENES = {
     "viscous": Viscous(2.0),
     "profile": ProfileScene(paper_scenarios()[4].desired),
 }
-ESTIMATORS = ("auto", "jkf", "jkf_rate", "jkf_brake")
+ESTIMATORS = ("auto", "jkf", "jkf_rate", "jkf_brake", "ndo", "ndo_best", "momentum", "momentum_lead")
+#: the paper's observers run behind the host's Kalman velocity filter (or ideal θ̇, below)
+OBSERVERS = ("ndo", "ndo_best", "momentum", "momentum_lead")
 
 
-def _measurements(step, n: int = 700) -> list[Measurement]:
+def _pair(name: str, **kw):
+    """The same assembly twice: the compiled cycle and the Python stages."""
+    if name in OBSERVERS and "velocity" not in kw:
+        kw["velocity"] = KalmanVelocity(1e-3, 14)
+    fast = build_step(PAPER, name, dt=1e-3, bits=14, **kw)
+    ref = build_step(PAPER, name, dt=1e-3, bits=14, **kw)
+    ref = type(ref)(ref.params, ref.estimator, dt=ref.dt, velocity=ref.velocity, controller=ref.controller,
+                    scene=ref.scene, brake_map=ref.brake_map, user_force=ref.user_force, compiled=False)
+    assert fast.compiled and not ref.compiled
+    return fast, ref
+
+
+def _measurements(step, n: int = 700, ideal: bool = False) -> list[Measurement]:
     """Quantised angles along a wobble through X0 that crosses the scenes' surfaces, a lost frame
-    (a 2-sample interval) and a push that varies, as the true force reading."""
+    (a 2-sample interval) and a push that varies, as the true force reading (``ideal``: exact
+    angles and their rates)."""
     th0 = step.kin.theta(*X0)
     out, t = [], 0.0
     for k in range(n):
@@ -45,13 +61,18 @@ def _measurements(step, n: int = 700) -> list[Measurement]:
         a = 0.03 * math.sin(2 * math.pi * 2.0 * t) + (0.004 if (k // 97) % 2 else 0.0)
         th = (th0[0] + a, th0[1] - 0.7 * a, th0[2] + 0.4 * a * math.cos(9 * t))
         F = (0.3 * math.sin(5 * t), -0.2, -1.5 + math.cos(3 * t))
+        if ideal:
+            ad = (0.06 * math.pi * math.cos(2 * math.pi * 2.0 * t))
+            qd = (ad, -0.7 * ad, 0.4 * (ad * math.cos(9 * t) - 9 * a * math.sin(9 * t)))
+            out.append(Measurement(t, th, qd, force=F))
+            continue
         out.append(Measurement(t, tuple(decode_wire(to_wire(quantise(v, 14), 14), 14) for v in th),
                                force=F))
     return out
 
 
 def _run(step, meas) -> list:
-    st = step.initial_state(Measurement(0.0, meas[0].theta), X0)
+    st = step.initial_state(Measurement(0.0, meas[0].theta, meas[0].theta_dot), X0)
     out = []
     for m in meas:
         st, cmd, tel = step.step(st, m)
@@ -62,32 +83,36 @@ def _run(step, meas) -> list:
 @pytest.mark.parametrize("scene", sorted(SCENES))
 @pytest.mark.parametrize("name", ESTIMATORS)
 def test_compiled_cycle_equals_the_python_stages(name: str, scene: str) -> None:
-    kw = dict(dt=1e-3, bits=14, controlled=True, scene=SCENES[scene])
-    fast = build_step(PAPER, name, **kw)
-    ref = build_step(PAPER, name, **kw)
-    ref = type(ref)(ref.params, ref.estimator, dt=ref.dt, controller=ref.controller, scene=ref.scene,
-                    brake_map=ref.brake_map, compiled=False)
-    assert fast.compiled and not ref.compiled
+    fast, ref = _pair(name, controlled=True, scene=SCENES[scene])
     meas = _measurements(fast)
     a, b = _run(fast, meas), _run(ref, meas)
-    braked = sum(any(c != 0.0 for c in cmd.current) for cmd, _ in a)
-    if scene != "none":
-        assert braked > 20, f"the run must exercise the brakes ({braked} braked samples)"
     for k, ((ca, ta), (cb, tb)) in enumerate(zip(a, b, strict=True)):
         assert ca == cb, f"sample {k}: command {ca} != {cb}"
         for f in ta._fields:
             assert getattr(ta, f) == getattr(tb, f), f"sample {k}: {f} {getattr(ta, f)} != {getattr(tb, f)}"
+    # the wobble presses into every surface with the joint-state estimators' estimate; the paper
+    # observers' smaller one reaches the wall and the profile's forces
+    braked = sum(any(c != 0.0 for c in cmd.current) for cmd, _ in a)
+    if scene != "none" and (name not in OBSERVERS or scene in ("wall", "profile", "viscous")):
+        assert braked >= 20, f"the run must exercise the brakes ({braked} braked samples)"
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)
 def test_uncontrolled_and_sensor_input_equal_too(name: str) -> None:
     for kw in (dict(controlled=False), dict(controlled=True, user_force="sensor",
                                             scene=SCENES["wall"])):
-        fast = build_step(PAPER, name, dt=1e-3, bits=14, **kw)
-        ref = build_step(PAPER, name, dt=1e-3, bits=14, **kw)
-        ref = type(ref)(ref.params, ref.estimator, dt=ref.dt, controller=ref.controller, scene=ref.scene,
-                        brake_map=ref.brake_map, user_force=ref.user_force, compiled=False)
+        fast, ref = _pair(name, **kw)
         meas = _measurements(fast, 400)
+        for (ca, ta), (cb, tb) in zip(_run(fast, meas), _run(ref, meas), strict=True):
+            assert ca == cb and ta == tb
+
+
+@pytest.mark.parametrize("name", OBSERVERS)
+def test_the_observers_with_ideal_sensing_equal_too(name: str) -> None:
+    """No velocity filter: the measurement carries θ̇ (the paper's sensing)."""
+    for kw in (dict(controlled=False), dict(controlled=True, scene=SCENES["sphere"])):
+        fast, ref = _pair(name, velocity=None, **kw)
+        meas = _measurements(fast, 400, ideal=True)
         for (ca, ta), (cb, tb) in zip(_run(fast, meas), _run(ref, meas), strict=True):
             assert ca == cb and ta == tb
 
@@ -119,15 +144,17 @@ def test_a_workspace_failure_raises_as_the_reference_does() -> None:
         step.step(st, Measurement(1e-3, (3.0, 3.0, 3.0)))
 
 
-@pytest.mark.parametrize("s, est, comp", [(4, "auto", False), (7, "jkf_brake", False),
-                                          (1, "jkf", False)])
-def test_scenario_runs_equal(s: int, est: str, comp: bool, monkeypatch) -> None:
+@pytest.mark.parametrize("s, est, ideal", [(4, "auto", False), (7, "jkf_brake", False),
+                                           (1, "jkf", False), (4, "momentum", False), (2, "ndo", True),
+                                           (4, "momentum_lead", True)])
+def test_scenario_runs_equal(s: int, est: str, ideal: bool, monkeypatch) -> None:
     """A whole offline scenario (plant, hand, brakes) through both paths: the same arrays."""
     import estimator.assembly as assembly
     from estimator.control_step import ControlStep
 
     scn = paper_scenarios()[s]
-    a = run_scenario(scn, est, sensing=Sensing("encoder_kalman", 14), compensated=comp)
+    sensing = Sensing() if ideal else Sensing("encoder_kalman", 14)
+    a = run_scenario(scn, est, sensing=sensing)
 
     made = []
 
@@ -137,7 +164,7 @@ def test_scenario_runs_equal(s: int, est: str, comp: bool, monkeypatch) -> None:
             made.append(self)
 
     monkeypatch.setattr(assembly, "ControlStep", Reference)
-    b = run_scenario(scn, est, sensing=Sensing("encoder_kalman", 14), compensated=comp)
+    b = run_scenario(scn, est, sensing=sensing)
     assert made and not any(m.compiled for m in made)
     for f in ("F_hat", "tau_cmd", "F_disp", "F_disp_true", "x", "theta_dot_hat"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
