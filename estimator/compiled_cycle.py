@@ -34,6 +34,7 @@ from .force_approx import STILL_EPS, force_approx_kernel
 from .imm import _force_std, _imm_kernel
 from .kinematics import OK, fk, singularity
 from .params import HOME
+from .step_types import Command, Telemetry
 
 # the state array: pose, task velocity, time, the brake torques the host expects (magnitudes,
 # then signed), the guard's history and still counts, the linear map's torques, the IMM's
@@ -598,8 +599,6 @@ class CompiledCycle:
         assert len(head) == I_META and meta.shape[1] == 11
         self.it = np.array(head + np.asarray(meta, dtype=np.int64).ravel().tolist(), dtype=np.int64)
         self.needs_force = bool(self.it[I_SENSOR]) and self.guarded
-        from .control_step import Command, Telemetry
-
         self.Command, self.Telemetry = Command, Telemetry
 
     @classmethod
