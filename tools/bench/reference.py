@@ -56,46 +56,6 @@ def _pcts(ns: list[int]) -> dict[str, float]:
 REPEAT = 20
 
 
-def _stage_loops():
-    """Compiled loops that run one stage of the compiled cycle ``n`` times on the same inputs."""
-    from estimator._jit import njit
-    from estimator.dynamics import joint_terms
-    from estimator.force_approx import force_approx_kernel
-    from estimator.imm import _imm_kernel
-    from estimator.kinematics import fk
-
-    @njit(cache=False)
-    def fk_n(n, theta, x0, G):
-        r = 0.0
-        for _ in range(n):
-            r += fk(theta, x0, 1e-11, 50, G)[1][0]
-        return r
-
-    @njit(cache=False)
-    def terms_n(n, theta, qd, x, J, P, G):
-        r = 0.0
-        for _ in range(n):
-            r += joint_terms(theta, qd, x, J, P, G)[2][0]
-        return r
-
-    @njit(cache=False)
-    def imm_n(n, buf, age, meta, fpar, Q, flags, y, M, J, Jinv, Cqd, G, u, e, m_prev, dt):
-        r = 0.0
-        for _ in range(n):
-            r += _imm_kernel(buf, age, meta, fpar, Q, flags, y, M, J, Jinv, Cqd, G, u, e, True, m_prev,
-                             dt)[2][0]
-        return r
-
-    @njit(cache=False)
-    def control_n(n, qd, J, M, Cqd, G, tu, Fd, S, tmax, eps, acc):
-        r = 0.0
-        for _ in range(n):
-            r += force_approx_kernel(qd, J, M, Cqd, G, tu, Fd, S, tmax, eps, acc, (False, False, False))[0]
-        return r
-
-    return fk_n, terms_n, imm_n, control_n
-
-
 def stages_us(samples: int = 2000, estimator: str = STAGE_ESTIMATOR) -> dict[str, dict[str, float]]:
     """Per-stage cost of one host cycle (module docstring); each stage timed on its own."""
     import can
@@ -123,7 +83,8 @@ def stages_us(samples: int = 2000, estimator: str = STAGE_ESTIMATOR) -> dict[str
     c = step._compiled
     imm = c.imm
     r, L = len(imm.modes), imm.L
-    fk_n, terms_n, imm_n, control_n = _stage_loops()
+    from tools.bench.stage_loops import control_n, fk_n, imm_n, terms_n
+
     vel_filter = sensing.velocity_filter(scn.dt)  # the paper observers' filter (the estimator has its own)
     clock = time.perf_counter_ns
     keys = ("velocity_filter", "fk", "model", "estimator", "controller", "brake_map", "bus_io",

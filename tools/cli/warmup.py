@@ -31,6 +31,9 @@ def main() -> int:
                  sensing=Sensing("encoder_kalman", 14))
     for est in JOINT_STATE:
         run_scenario(short[4], est, sensing=Sensing("encoder_kalman", 14))
+    from tools.bench.reference import stages_us
+
+    stages_us(samples=20)  # the benches' per-stage loops (tools/bench/stage_loops.py)
     print(f"numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
     return 0
 
