@@ -38,7 +38,9 @@ def test_ten_thousand_daemon_cycles_allocate_nothing_that_grows():
     dev = HilDevice(HilOptions(interface="hub"), 2, client=False)
     scn = dev.scenario.with_(duration=(WARM + CYCLES + 200) * dev.scenario.dt)
     dev.scenario = scn
-    cfg = daemon_config(scn, "jkf_rate")
+    # spin 0: the loop blocks in recv instead of polling before each sample (in lockstep the device
+    # answers late, and every poll's objects are traced: 10 000 polling cycles took ~8 min)
+    cfg = daemon_config(scn, "jkf_rate", config={"loop": {"spin": 0.0}})
     snaps: list[tracemalloc.Snapshot] = []
     tracemalloc.start(1)
     try:
