@@ -148,6 +148,54 @@ def _fk_from(theta: tuple, x0: tuple, G: tuple):
 
 
 @njit
+def _pose(state, theta: tuple, dt: float, G: tuple) -> tuple:
+    """(status, x, J): FK warm-started from the last pose moved on by its velocity over ``dt``,
+    else (a bad warm start, e.g. after a gap in the data) from home."""
+    xp = _v3(state, X)
+    vp = _v3(state, XD)
+    st, x, J, _ = _fk_from(theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]), G)
+    if st != OK:
+        st, x, J, _ = _fk_from(theta, HOME, G)
+    return st, x, J
+
+
+@njit
+def _model_tables(it, fp) -> tuple:
+    """The model's and the geometry's tuples (``dynamics.model_tuple``, ``kinematics.geometry``)
+    from the float table."""
+    a = it[I_PO]
+    P = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6])
+    a = it[I_GO]
+    G = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6], fp[a + 7],
+         fp[a + 8], fp[a + 9], fp[a + 10], fp[a + 11], fp[a + 12])
+    return P, G
+
+
+@njit
+def _guard_output(state, new, still, s: tuple, ta, w: int) -> tuple:
+    """``observers.StillJointGuard``'s output: a still joint's estimate is its last moving one
+    extrapolated over the ``w`` newest (slope), clipped to ±|τ_a| around the inner estimate ``s``;
+    a moving joint's is ``s``, pushed into its history. Writes the history and still counts."""
+    out = [0.0, 0.0, 0.0]
+    for i in range(3):
+        hb = HIST + HISTORY * i
+        if still[i]:
+            n = state[STILL + i] + 1.0
+            last = state[hb + HISTORY - 1]
+            prior = last + (last - state[hb + HISTORY - 1 - w]) / w * n
+            u = abs(ta[i])
+            out[i] = min(max(prior, s[i] - u), s[i] + u)
+            new[STILL + i] = n
+        else:
+            out[i] = s[i]
+            for k in range(HISTORY - 1):
+                new[hb + k] = state[hb + k + 1]
+            new[hb + HISTORY - 1] = s[i]
+            new[STILL + i] = 0.0
+    return (out[0], out[1], out[2])
+
+
+@njit
 def _tail(new, o: int, t: float, it, fp, x: tuple, J: tuple, Jinv: tuple, M: tuple, Cqd: tuple, Gv: tuple,
           qd: tuple, tau_hat: tuple, free: tuple, F_d: tuple, force: tuple, have_force: bool) -> int:
     """The stages after the estimator (ControlStep's 5 and 6, and the telemetry): scene and force
@@ -213,11 +261,7 @@ def _tail(new, o: int, t: float, it, fp, x: tuple, J: tuple, Jinv: tuple, M: tup
 @njit
 def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: bool, it, fp):
     """One cycle (module docstring): the new state array with the telemetry block after it."""
-    a = it[I_PO]
-    P = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6])
-    a = it[I_GO]
-    G = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6], fp[a + 7],
-         fp[a + 8], fp[a + 9], fp[a + 10], fp[a + 11], fp[a + 12])
+    P, G = _model_tables(it, fp)
     ipar = fp[it[I_IPO]:it[I_IPO] + it[I_IPN]]
     Q = fp[it[I_QO]:it[I_QO] + it[I_QN]]
     flags = (it[I_FL], it[I_FL + 1], it[I_FL + 2], it[I_FL + 3])
@@ -235,14 +279,10 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
     dt = t - state[T]
     h = dtn * max(1.0, float(round(dt / dtn)))
     qd0 = _v3(state, RATE)
-    xp = _v3(state, X)
-    vp = _v3(state, XD)
-    st, x, J, _ = _fk_from(theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]), G)
-    if st != OK:  # a bad warm start (e.g. after a gap in the data): from home
-        st, x, J, _ = _fk_from(theta, HOME, G)
-        if st != OK:
-            new[o + O_STATUS] = 1.0
-            return new
+    st, x, J = _pose(state, theta, dt, G)
+    if st != OK:
+        new[o + O_STATUS] = 1.0
+        return new
     st, Jinv, M, Cqd, _, Gv, _ = joint_terms(theta, qd0, x, J, P, G)
     if st != OK:
         new[o + O_STATUS] = 2.0
@@ -271,24 +311,7 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
     new[AGE:AGE + r * L] = age2.reshape(-1).astype(np.float64)
     tau_hat = s
     if ctrl:
-        w = it[I_WIN]
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            hb = HIST + HISTORY * i
-            if still[i]:
-                n = state[STILL + i] + 1.0
-                last = state[hb + HISTORY - 1]
-                prior = last + (last - state[hb + HISTORY - 1 - w]) / w * n
-                u = abs(ta[i])
-                out[i] = min(max(prior, s[i] - u), s[i] + u)
-                new[STILL + i] = n
-            else:
-                out[i] = s[i]
-                for k in range(HISTORY - 1):
-                    new[hb + k] = state[hb + k + 1]
-                new[hb + HISTORY - 1] = s[i]
-                new[STILL + i] = 0.0
-        tau_hat = (out[0], out[1], out[2])
+        tau_hat = _guard_output(state, new, still, s, ta, it[I_WIN])
     for i in range(3):
         new[RATE + i] = rate[i]
         new[HPRE + i] = 1.0 if held_pre[i] else 0.0
@@ -419,11 +442,7 @@ def cycle_observer(state, t: float, theta: tuple, theta_dot: tuple, F_d: tuple, 
                    have_force: bool, it, fp):
     """One cycle with a velocity filter (or ideal θ̇) and a paper observer (ControlStep's stages
     for a non-joint-state estimator): the new state array with the telemetry block after it."""
-    a = it[I_PO]
-    P = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6])
-    a = it[I_GO]
-    G = (fp[a], fp[a + 1], fp[a + 2], fp[a + 3], fp[a + 4], fp[a + 5], fp[a + 6], fp[a + 7],
-         fp[a + 8], fp[a + 9], fp[a + 10], fp[a + 11], fp[a + 12])
+    P, G = _model_tables(it, fp)
     gp = fp[it[I_IPO]:it[I_IPO] + it[I_IPN]]
     ns = it[I_NS]
     ctrl = it[I_CTRL] != 0
@@ -448,14 +467,10 @@ def cycle_observer(state, t: float, theta: tuple, theta_dot: tuple, F_d: tuple, 
               _kalman_joint(state, 2, new, theta[2], h, Q11, Q12, Q22, R))
     else:
         qd = theta_dot
-    xp = _v3(state, X)
-    vp = _v3(state, XD)
-    st, x, J, _ = _fk_from(theta, (xp[0] + dt * vp[0], xp[1] + dt * vp[1], xp[2] + dt * vp[2]), G)
+    st, x, J = _pose(state, theta, dt, G)
     if st != OK:
-        st, x, J, _ = _fk_from(theta, HOME, G)
-        if st != OK:
-            new[o + O_STATUS] = 1.0
-            return new
+        new[o + O_STATUS] = 1.0
+        return new
     st, Jinv, M, Cqd, CcorT, Gv, _ = joint_terms(theta, qd, x, J, P, G)
     if st != OK:
         new[o + O_STATUS] = 2.0
@@ -472,24 +487,7 @@ def cycle_observer(state, t: float, theta: tuple, theta_dot: tuple, F_d: tuple, 
     s = _observer(it[I_R], gp, state, new, M, Cqd, CcorT, Gv, qd, (fed[0], fed[1], fed[2]), h)
     tau_hat = s
     if ctrl:
-        w = it[I_WIN]
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            hb = HIST + HISTORY * i
-            if still[i]:
-                n = state[STILL + i] + 1.0
-                last = state[hb + HISTORY - 1]
-                prior = last + (last - state[hb + HISTORY - 1 - w]) / w * n
-                u = abs(ta[i])
-                out[i] = min(max(prior, s[i] - u), s[i] + u)
-                new[STILL + i] = n
-            else:
-                out[i] = s[i]
-                for k in range(HISTORY - 1):
-                    new[hb + k] = state[hb + k + 1]
-                new[hb + HISTORY - 1] = s[i]
-                new[STILL + i] = 0.0
-        tau_hat = (out[0], out[1], out[2])
+        tau_hat = _guard_output(state, new, still, s, ta, it[I_WIN])
     have = _tail(new, ns, t, it, fp, x, J, Jinv, M, Cqd, Gv, qd, tau_hat, (False, False, False), F_d,
                  force, have_force)
     new[o + O_HAVE] = float(have)

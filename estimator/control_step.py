@@ -30,6 +30,7 @@ from typing import Protocol, runtime_checkable
 
 from . import mat3
 from .compiled_cycle import CompiledCycle, CompiledState
+from .compiled_cycle import _expected as expected_torque
 from .dynamics import Dynamics
 from .force_approx import STILL_EPS
 from .kinematics import Kinematics, WorkspaceError
@@ -233,14 +234,8 @@ class ControlStep:
 
         The brake model's magnitude (drag included, if the model knows it) opposes a moving
         joint; a still joint gets the command's sign (its real holding torque is unknown, see
-        ``StillJointGuard``)."""
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            if abs(qd[i]) > STILL_EPS:
-                out[i] = -mag[i] if qd[i] > 0.0 else mag[i]
-            elif tau_cmd[i] != 0.0:
-                out[i] = mag[i] if tau_cmd[i] > 0.0 else -mag[i]
-        return (out[0], out[1], out[2])
+        ``StillJointGuard``). (One rule for both paths: ``compiled_cycle._expected``.)"""
+        return expected_torque(tuple(mag), tuple(qd), tuple(tau_cmd), STILL_EPS)
 
     def _control(self, terms, x, xdot, t, F_user, tau_user, F_d, free=None):
         """(τ, F_d) for one user-force input; a scene, if any, sets F_d from that input."""
