@@ -165,6 +165,7 @@ class Daemon:
             app.app_step = self.app_step
         self.app_intent: Intent | None = None  # the intent the loop is acting on (None: the config's)
         self._app_force = None  # the desired force the app asks for (None: the step's scene decides)
+        self._applied_seq: int | None = None  # a new intent's seq, until its first row is published
         self._app_deadline = _NEVER
         scn = cfg.scenario
         self.x_guess = scn.start if scn is not None else HOME
@@ -313,6 +314,9 @@ class Daemon:
                 c = self._write(*self._update())
                 if shared is not None:  # after the timing: the endpoint runs in the slack
                     shared[HEAD] = self._row + 1
+                    if self._applied_seq is not None:  # the intent this row was computed under
+                        shared[APPLIED] = self._applied_seq
+                        self._applied_seq = None
                     if client.k >= shared[DUE]:
                         app.notify()  # type: ignore[union-attr]
                 if client.conflict:
@@ -384,7 +388,9 @@ class Daemon:
     def _take(self, intent: Intent) -> None:
         """Act on a new intent from the mailbox (its step, desired force and deadline)."""
         self.app_intent = intent
-        self.app.ints[APPLIED] = intent.seq  # type: ignore[union-attr]
+        # reported (APPLIED) once the row computed under it is published: a state message pairs the
+        # newest row with the applied intent's kind, which must not run ahead of that row
+        self._applied_seq = intent.seq
         step = intent.step
         if step is not self.step:
             if self._state is not None:
