@@ -305,7 +305,7 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
     bufn, age2, s, rate, cov, held_pre, by_belief, release, doubt = _imm_kernel(
         buf, age, meta, ipar, Q, flags, theta, M, J, Jinv, Cqd, Gv, _v3(fed, 0), _v3(fed, 3), True,
         qd0, h)
-    for k in range(ns):
+    for k in range(b0):  # the IMM's own part comes whole from its kernel: not copied twice
         new[k] = state[k]
     new[b0:ns] = bufn
     new[AGE:AGE + r * L] = age2.reshape(-1).astype(np.float64)
