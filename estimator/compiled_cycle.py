@@ -30,7 +30,7 @@ import numpy as np
 from . import mat3
 from ._jit import njit
 from .dynamics import joint_terms
-from .force_approx import STILL_EPS, force_approx_kernel
+from .force_approx import STILL_EPS, force_approx_kernel, surface_weight_kernel
 from .imm import _force_std, _imm_kernel
 from .kinematics import OK, fk, singularity
 from .params import HOME
@@ -63,17 +63,6 @@ SCENE_NONE, SCENE_GIVEN, SCENE_WALL, SCENE_SPHERE, SCENE_VISCOUS = 0, 1, 2, 3, 4
 (F_DT, F_TMAX, F_EPS, F_ACC, F_MT, F_MK, F_SSCALE, F_BSIG, F_SC) = range(9)
 N_SCENE = 18  # the scene's slots
 # (one int and one float array: a numba call pays per argument, most for tuples)
-
-
-@njit
-def _surface_weight(n0: float, n1: float, n2: float, weight: float) -> tuple:
-    """``force_approx.surface_weight`` (the same arithmetic), compiled."""
-    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    u = (n0 / nn, n1 / nn, n2 / nn)
-    k = math.sqrt(weight) - 1.0
-    return ((1.0 + k * u[0] * u[0]), (0.0 + k * u[0] * u[1]), (0.0 + k * u[0] * u[2]),
-            (0.0 + k * u[1] * u[0]), (1.0 + k * u[1] * u[1]), (0.0 + k * u[1] * u[2]),
-            (0.0 + k * u[2] * u[0]), (0.0 + k * u[2] * u[1]), (1.0 + k * u[2] * u[2]))
 
 
 @njit
@@ -117,7 +106,7 @@ def _scene(code: int, fp, x: tuple, xdot: tuple, F_user: tuple, F_d: tuple):
             dist = r - radius
         if dist > margin:
             return mat3.ZERO3, mat3.IDENTITY
-        Fd, Sw, _ = _surface(n, F_user, xdot, True, _surface_weight(n[0], n[1], n[2], weight), damping)
+        Fd, Sw, _ = _surface(n, F_user, xdot, True, surface_weight_kernel(n[0], n[1], n[2], weight), damping)
         return Fd, Sw
     if code == SCENE_VISCOUS:
         b = fp[s]

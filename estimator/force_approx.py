@@ -223,9 +223,18 @@ def surface_weight(n: mat3.Vec3, weight: float = NORMAL_WEIGHT) -> mat3.Mat3:
     nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     if not nn > 0 or not math.isfinite(nn):
         raise ValueError(f"surface normal must be a finite non-zero vector, got {n!r}")
-    u = (n[0] / nn, n[1] / nn, n[2] / nn)
+    return surface_weight_kernel(float(n[0]), float(n[1]), float(n[2]), float(weight))
+
+
+@njit
+def surface_weight_kernel(n0: float, n1: float, n2: float, weight: float) -> tuple:
+    """``surface_weight`` without the checks, compiled (the compiled cycle's sphere calls it)."""
+    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    u = (n0 / nn, n1 / nn, n2 / nn)
     k = math.sqrt(weight) - 1.0
-    return tuple(float((i == j) + k * u[i] * u[j]) for i in range(3) for j in range(3))  # type: ignore[return-value]
+    return ((1.0 + k * u[0] * u[0]), (0.0 + k * u[0] * u[1]), (0.0 + k * u[0] * u[2]),
+            (0.0 + k * u[1] * u[0]), (1.0 + k * u[1] * u[1]), (0.0 + k * u[1] * u[2]),
+            (0.0 + k * u[2] * u[0]), (0.0 + k * u[2] * u[1]), (1.0 + k * u[2] * u[2]))
 
 
 class ForceApproximation:
