@@ -101,6 +101,10 @@ class Hub:
         self._stopping = False
         self._port: HubPort | None = None  # the in-thread bus of attach()
         self._closed = False
+        # one receive buffer for every client (the hub's thread reads one socket at a time): recv(n)
+        # would allocate n bytes per read, a 64 KiB object in flight each time
+        self._rxbuf = bytearray(65536)
+        self._rxview = memoryview(self._rxbuf)
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -279,19 +283,19 @@ class Hub:
 
     def _read(self, client: _Client) -> None:
         try:
-            data = client.sock.recv(65536)
+            n = client.sock.recv_into(self._rxbuf)
         except (BlockingIOError, InterruptedError):
             return
         except OSError as e:
             self._drop(client, f"recv: {e}")
             return
-        if not data:
+        if not n:
             self._drop(client, "closed by peer")
             return
         with contextlib.suppress(OSError):  # ack at once (as python-can's tcp_tune does): no Nagle stalls
             client.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
         buf = client.inbuf
-        buf += data
+        buf += self._rxview[:n]
         start = 0
         while True:
             end = buf.find(b">", start)
