@@ -105,6 +105,10 @@ class Hub:
         # would allocate n bytes per read, a 64 KiB object in flight each time
         self._rxbuf = bytearray(65536)
         self._rxview = memoryview(self._rxbuf)
+        # the per-frame path reads these instead of scanning every client (a frame costs the hub
+        # tens of µs of Python, and in the shared placement the hub runs on the loop's CPU)
+        self._joining: set[_Client] = set()  # in rawmode, frames held until the join delay ends
+        self._fanout: tuple[_Client, ...] = ()  # in rawmode and joined: frames go straight out
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -173,9 +177,10 @@ class Hub:
         sel = self._sel
         if sel is None or self._closed:
             raise can.CanOperationError("the hub is not bound or already closed")
-        pending = self._next_timeout()
-        if pending is not None:
-            timeout = pending if timeout is None else min(timeout, pending)
+        if self._joining:
+            pending = self._next_timeout()
+            if pending is not None:
+                timeout = pending if timeout is None else min(timeout, pending)
         for key, events in sel.select(timeout):
             sock = key.fileobj
             if sock is self._listener:
@@ -191,7 +196,8 @@ class Hub:
                     self._flush(client)
                 if events & selectors.EVENT_READ and client.sock in self._clients:
                     self._read(client)
-        self._admit_joiners()
+        if self._joining:
+            self._admit_joiners()
 
     def attach(self) -> HubPort:
         """A python-can bus ON the hub, driven by its caller's thread (no hub thread, no TCP hop).
@@ -219,21 +225,21 @@ class Hub:
 
     def _next_timeout(self) -> float | None:
         """Wake up in time to admit the next joining client."""
-        # runs on every poll of an attached emulator: keep it a single pass, no list
-        first = min((c.ready_at for c in self._clients.values() if c.raw and not c.joined),
-                    default=float("inf"))
+        first = min((c.ready_at for c in self._joining), default=float("inf"))
         return None if first == float("inf") else max(0.0, first - time.monotonic())
 
     def _admit_joiners(self) -> None:
-        if all(c.joined or not c.raw for c in self._clients.values()):
-            return
         now = time.monotonic()
-        for client in list(self._clients.values()):
-            if client.raw and not client.joined and client.ready_at <= now:
-                client.joined = True
-                held, client.held = client.held, bytearray()
-                if held:
-                    self._queue(client, bytes(held))
+        for client in [c for c in self._joining if c.ready_at <= now]:
+            client.joined = True
+            self._joining.discard(client)
+            self._refan()
+            held, client.held = client.held, bytearray()
+            if held:
+                self._queue(client, bytes(held))
+
+    def _refan(self) -> None:
+        self._fanout = tuple(c for c in self._clients.values() if c.raw and c.joined)
 
     def _accept(self) -> None:
         assert self._listener is not None and self._sel is not None
@@ -257,6 +263,8 @@ class Hub:
     def _drop(self, client: _Client, why: str) -> None:
         if self._clients.pop(client.sock, None) is None:
             return
+        self._joining.discard(client)
+        self._refan()
         assert self._sel is not None
         with contextlib.suppress(KeyError, ValueError, OSError):
             self._sel.unregister(client.sock)
@@ -301,7 +309,10 @@ class Hub:
             end = buf.find(b">", start)
             if end < 0:
                 break
-            self._command(client, bytes(buf[start:end + 1]))
+            if client.opened and buf.startswith(b"< send ", start):  # the frames: no dispatch
+                self._forward(client, bytes(buf[start + 2:end]).split())
+            else:
+                self._command(client, bytes(buf[start:end + 1]))
             start = end + 1
             if client.sock not in self._clients:
                 return
@@ -384,6 +395,8 @@ class Hub:
                 self._bad(client, cmd)
                 return
             client.raw = True
+            if not client.joined:
+                self._joining.add(client)
             client.ok_pending = True
             self._queue(client, b"< ok >")
             if not client.outbuf and client.sock in self._clients:
@@ -392,6 +405,8 @@ class Hub:
             client.raw = client.joined = False
             client.ready_at = float("inf")
             client.held.clear()
+            self._joining.discard(client)
+            self._refan()
             self._queue(client, b"< ok >")
         elif verb == b"echo":
             self._queue(client, b"< echo >")
@@ -427,15 +442,16 @@ class Hub:
         t = time.time()
         secs = int(t)
         line = b"< frame %s %d.%06d %s >" % (can_id, secs, int((t - secs) * 1e6), payload)
-        for client in list(self._clients.values()):
-            if client is sender or not client.raw:
+        for client in self._joining:
+            if client is sender:
                 continue
-            if not client.joined:
-                if len(client.held) < MAX_OUTBUF:
-                    client.held += line
-                    self.stats.frames_out += 1
-                else:
-                    self.stats.dropped += 1
+            if len(client.held) < MAX_OUTBUF:
+                client.held += line
+                self.stats.frames_out += 1
+            else:
+                self.stats.dropped += 1
+        for client in self._fanout:  # a tuple: a client dropped on the way leaves it intact
+            if client is sender:
                 continue
             if self._queue(client, line):
                 self.stats.frames_out += 1
