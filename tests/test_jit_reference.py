@@ -23,11 +23,16 @@ from estimator.metrics import table3
 from firmware_sim.offline import run_scenario
 S = paper_scenarios()
 rows = {}
+shard, shards = map(int, sys.argv[2:4])
+k = -1
 for sid in (1, 4, 6):
     scn = S[sid].with_(duration=float(sys.argv[1]))
     for sensing in (Sensing(), Sensing("encoder_kalman", 14)):
         for est in NAMES:
             for comp in ((False, True) if scn.hysteresis else (False,)):
+                k += 1
+                if k % shards != shard:
+                    continue
                 r = run_scenario(scn, est, sensing=sensing, compensated=comp)
                 m = table3(r.t, r.F_true, r.F_hat)
                 key = f"S{sid}/{est}/{sensing.kind}/{comp}"
@@ -37,17 +42,30 @@ print(json.dumps(rows))
 """
 
 
-def _rows(env_extra: dict) -> dict:
+SHARDS = 2  # the reference's rows split over this many children (this machine has 2 cores)
+
+
+def _start(env_extra: dict, shard: int = 0, shards: int = 1) -> subprocess.Popen:
     env = {**os.environ, **env_extra}
-    p = subprocess.run([sys.executable, "-c", SCRIPT, str(DURATION)], cwd=ROOT, env=env,
-                       capture_output=True, text=True, timeout=1800)
-    assert p.returncode == 0, p.stderr[-3000:]
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", SCRIPT, str(DURATION), str(shard), str(shards)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _rows(p: subprocess.Popen) -> dict:
+    out, err = p.communicate(timeout=1800)
+    assert p.returncode == 0, err[-3000:]
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def test_compiled_kernels_equal_the_pure_python_reference():
-    jit = _rows({})
-    ref = _rows({"NUMBA_DISABLE_JIT": "1"})
+    # the pure-Python reference is the slow side (~2 min alone): its rows in shards, side by side
+    procs = [_start({})] + [_start({"NUMBA_DISABLE_JIT": "1"}, k, SHARDS) for k in range(SHARDS)]
+    try:
+        jit = _rows(procs[0])
+        ref = {k: v for p in procs[1:] for k, v in _rows(p).items()}
+    finally:
+        for p in procs:
+            p.kill()
     assert jit.keys() == ref.keys() and len(jit) >= 30
     worst = {}
     for key, a in jit.items():
