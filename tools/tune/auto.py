@@ -7,6 +7,8 @@ logs auto's mode probabilities. The cases are tools/tune/cases.py's.
     python -m tools.tune.auto oracle --set val          # the three rules on a set (cached)
     python -m tools.tune.auto eval --set val --config "IMMConfig(leave=(1e-5, 1e-4, 1e-4))"
     python -m tools.tune.auto calib --set paper14        # F_hat_std coverage and held-sample error
+    python -m tools.tune.auto table --results A.json --results B.json --markdown PATH#BLOCK
+                                                         # the summary table of saved evaluations
 """
 
 from __future__ import annotations
@@ -144,14 +146,18 @@ def _config(text: str) -> IMMConfig:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.tune.auto", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("oracle", "eval", "list", "calib"))
+    p.add_argument("what", choices=("oracle", "eval", "list", "calib", "table"))
     p.add_argument("--set", default="val")
     p.add_argument("--config", action="append", help="IMMConfig(...) expressions (repeatable)")
     p.add_argument("--json", help="write the evaluation here")
     p.add_argument("--markdown", metavar="PATH[#BLOCK]",
                    help="write the evaluation's summary (one row per configuration) as a markdown table")
     p.add_argument("--verbose", action="store_true")
+    p.add_argument("--results", action="append", metavar="JSON",
+                   help="table: an eval's --json output (repeatable; rows in the order given)")
     a = p.parse_args(argv)
+    if a.what == "table":
+        return _table(p, a, argv)
     cases = case_set(a.set)
     if a.what == "list":
         for c in cases:
@@ -180,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         res = evaluate(cases, orc, _config(text), quiet=not a.verbose)
         res["config"] = text
+        res["resolved"] = repr(_config(text))  # what a name like AUTO_CONFIG stood for in this run
         res["wall_s"] = time.perf_counter() - t0
         print(text, json.dumps({k: round(v, 3) for k, v in res["summary"].items()}), flush=True)
         out.append(res)
@@ -189,6 +196,32 @@ def main(argv: list[str] | None = None) -> int:
         from tools.markdown import write
 
         print(f"wrote {write(a.markdown, markdown(out, a.set, argv))}")
+    return 0
+
+
+def _table(p: argparse.ArgumentParser, a: argparse.Namespace, argv: list[str] | None) -> int:
+    """The summary table of saved evaluations (``eval --json``), without running them again."""
+    if not a.results:
+        p.error("table needs --results JSON (an eval's --json output), at least one")
+    out = []
+    for path in a.results:
+        try:
+            doc = json.loads(Path(path).read_text())
+            rows = [r for r in doc if {"config", "summary"} <= r.keys()]
+        except (OSError, ValueError, TypeError, AttributeError) as e:
+            print(f"{path}: not an evaluation JSON of this tool ({e})", file=sys.stderr)
+            return 2
+        if not rows:
+            print(f"{path}: no evaluation in it (expected the list an eval's --json writes)", file=sys.stderr)
+            return 2
+        out += rows
+    text = markdown(out, a.set, argv)
+    if a.markdown:
+        from tools.markdown import write
+
+        print(f"wrote {write(a.markdown, text)}")
+    else:
+        print(text)
     return 0
 
 
