@@ -29,7 +29,9 @@ host would expect, −u·sign(θ̇) from the previous combined rate where |θ̇|
 still joint (which the still-joint guard takes anyway). Held joints (``held``) and the joints
 whose brakes the controller should release (``sign_doubt``) follow ``jkf_brake`` only while its
 mode is in charge (probability ≥ ``gate``): elsewhere a joint is held when it is still under a
-brake, as for the other rules, and nothing is released.
+brake, as for the other rules, and nothing is released. Other rules (``IMMConfig.held_rule``,
+``release_rule``) take jkf_brake's belief always, the mixture's, or both (a joint counts only where
+both doubt its direction: :data:`AUTO_CONFIG`).
 
 With one mode ``auto`` is exactly that rule (tests). The configuration chosen is
 :data:`AUTO_CONFIG` (docs/auto-estimator-study.md).
@@ -49,7 +51,7 @@ from .dynamics import JointTerms
 from .force_approx import STILL_EPS
 from .jump_kf import _HOLD_SIGN, RULES, SURE_SIGN, JumpKF, _kernel
 
-_RULE_CODES = {"gated": 0, "brake": 1, "mixture": 2}
+_RULE_CODES = {"gated": 0, "brake": 1, "mixture": 2, "both": 3}
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,8 @@ class IMMConfig:
     #: the brake mode is "in charge" of held joints and releases at this probability or above
     gate: float = 0.5
     #: whose sign belief decides held joints / releases: "gated" (jkf_brake's while in charge, else
-    #: the still test / no release), "brake" (jkf_brake's always), "mixture" (Σ μ_j E_j[sign θ̇])
+    #: the still test / no release), "brake" (jkf_brake's always), "mixture" (Σ μ_j E_j[sign θ̇]),
+    #: "both" (jkf_brake's and the mixture's: a joint counts only where both doubt its direction)
     held_rule: str = "gated"
     release_rule: str = "gated"
     #: weight of a mode's GLR log-likelihood ratio ½(ℓ − threshold), added to its likelihood on the
@@ -110,11 +113,13 @@ class IMMConfig:
 
 
 #: the configuration chosen on the validation set (docs/auto-estimator-study.md): the textbook IMM
-#: except that the modes' innovations are judged by one common covariance and jkf_brake's sign
-#: belief always decides held joints and releases; F_hat_std calibrated on the same set
-#: (tools/tune/calib.py)
-AUTO_CONFIG = IMMConfig(likelihood="common", held_rule="brake", release_rule="brake", std_scale=0.7,
-                        brake_sigma=0.15)
+#: except that the modes' innovations are judged by one common covariance and tempered (γ = 0.5:
+#: a force edge's few samples of innovation hand a light steady force to jkf_rate or jkf_brake less
+#: often), jkf is left less readily than the others, and a joint is held or released only where
+#: both jkf_brake and the mixture doubt its direction (jkf_brake alone released brakes the combined
+#: estimate was sure of); F_hat_std calibrated on the same set (tools/tune/calib.py)
+AUTO_CONFIG = IMMConfig(likelihood="common", held_rule="both", release_rule="both", temper=0.5,
+                        leave=(1e-5, 1e-4, 1e-4), std_scale=0.7, brake_sigma=0.15)
 
 
 class IMMState(NamedTuple):
@@ -172,6 +177,16 @@ def _map_into(z, P, oi, ti, oj, tj, B, Bi, x, Pm):
                             + TP[a, base + 2] * G[c - base, 2])
             else:
                 Pm[a, c] = 0.0
+
+
+@njit
+def _doubts(e_mix, e_brake, rule, sure):
+    """Is the joint's direction in doubt, |E[sign θ̇]| < sure, by the rule's belief (IMMConfig)?"""
+    if rule == 2:
+        return abs(e_mix) < sure
+    if rule == 3:
+        return abs(e_mix) < sure and abs(e_brake) < sure
+    return abs(e_brake) < sure
 
 
 @njit
@@ -354,11 +369,11 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
     dd = [False, False, False]
     for a in range(3):
         if hb:
-            h[a] = abs(E_mix[a] if held_rule == 2 else E_all[kb, a]) < _HOLD_SIGN
+            h[a] = _doubts(E_mix[a], E_all[kb, a], held_rule, _HOLD_SIGN)
         else:
             h[a] = abs(rate[a]) <= eps
         if release:
-            dd[a] = abs(E_mix[a] if release_rule == 2 else E_all[kb, a]) < SURE_SIGN
+            dd[a] = _doubts(E_mix[a], E_all[kb, a], release_rule, SURE_SIGN)
     return (out, age2, (tau[0], tau[1], tau[2]), (rate[0], rate[1], rate[2]),
             (cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 0], cov[1, 1], cov[1, 2], cov[2, 0], cov[2, 1],
              cov[2, 2]), (h[0], h[1], h[2]), hb, release, (dd[0], dd[1], dd[2]))
