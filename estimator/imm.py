@@ -119,7 +119,7 @@ class IMMConfig:
 #: both jkf_brake and the mixture doubt its direction (jkf_brake alone released brakes the combined
 #: estimate was sure of); F_hat_std calibrated on the same set (tools/tune/calib.py)
 AUTO_CONFIG = IMMConfig(likelihood="common", held_rule="both", release_rule="both", temper=0.5,
-                        leave=(1e-5, 1e-4, 1e-4), std_scale=0.7, brake_sigma=0.15)
+                        leave=(1e-5, 1e-4, 1e-4), std_scale=0.9, brake_sigma=0.15)
 
 
 class IMMState(NamedTuple):
