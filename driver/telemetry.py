@@ -94,10 +94,12 @@ class TelemetryRing:
         self._stride = 8 * self.width
         self.head = 0  # rows written so far (the next row's number)
         self.committed = 0  # rows visible to the reader
+        self.started = 0  # rows whose write has begun
 
     def write(self, *values: float) -> int:
         """Append one row (exactly ``width`` numbers); returns its row number."""
         n = self.head
+        self.started = n + 1  # before the slot changes: a reader's copy checks it (``read``)
         self._row.pack_into(self._mem, (n % self.capacity) * self._stride, *values)
         self.committed = n  # the previous row is final now
         self.head = n + 1
@@ -129,6 +131,13 @@ class TelemetryRing:
             rows = self.buf[a:b].copy()
         else:
             rows = np.concatenate([self.buf[a:], self.buf[:b]])
+        # the loop may have lapped the copy while it ran (numpy lets go of the GIL for a large
+        # copy, and the loop's thread takes it between our bytecodes): row r's slot is rewritten
+        # by row r + capacity, whose write may have begun
+        first_intact = self.started - self.capacity
+        if first_intact > start:
+            cut = min(first_intact - start, len(rows))
+            rows, lost = rows[cut:], lost + cut
         return rows, end, lost
 
     def newest(self, n: int = 1) -> tuple[np.ndarray, int]:

@@ -87,16 +87,20 @@ def test_writer_thread_streams_every_row_to_the_file(tmp_path, suffix) -> None:
     assert not path.with_name(path.name + ".part").exists()
 
 
-def test_writer_in_memory_counts_rows_lost_to_a_burst() -> None:
-    ring = TelemetryRing(128)
-    writer = TelemetryWriter(ring, None, every=0.05).start()
-    t = threading.Thread(target=lambda: [ring.write(*row(i)) for i in range(5000)])  # no pacing
-    t.start()
-    t.join()
-    writer.close()
-    t_rows = writer.arrays()["t"]
-    assert writer.rows_written + writer.dropped == 5000  # nothing vanishes uncounted
-    assert t_rows[-1] == 4999 and np.all(np.diff(t_rows) > 0)  # in order, the newest kept
+@pytest.mark.parametrize("every", [0.05, 0.0005])
+def test_writer_in_memory_counts_rows_lost_to_a_burst(every: float) -> None:
+    # drained often, the copy races the writer: a row rewritten while it was copied must count as
+    # lost, never come out as another row (before the fix: 134 of 200 runs at 0.5 ms)
+    for _ in range(10):
+        ring = TelemetryRing(128)
+        writer = TelemetryWriter(ring, None, every=every).start()
+        t = threading.Thread(target=lambda r=ring: [r.write(*row(i)) for i in range(5000)])  # no pacing
+        t.start()
+        t.join()
+        writer.close()
+        t_rows = writer.arrays()["t"]
+        assert writer.rows_written + writer.dropped == 5000  # nothing vanishes uncounted
+        assert t_rows[-1] == 4999 and np.all(np.diff(t_rows) > 0)  # in order, the newest kept
 
 
 def test_writer_refuses_unknown_formats(tmp_path) -> None:
