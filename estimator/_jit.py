@@ -38,18 +38,19 @@ def source_stamp(py_file: str | os.PathLike) -> str:
     return _stamps[_PKG] + ("" if folder == _PKG else _stamps[folder])
 
 
+_MARK = "__haptics_njit__"  # set on the Python functions compiled through ``njit`` below
+
+
 class _ProjectStamp:
-    """Mixin for numba's source-file locators: the stamp of :func:`source_stamp`, for the files of
-    this project only (its package's parent folder); anything else keeps numba's own locators."""
+    """Mixin for numba's source-file locators: the stamp of :func:`source_stamp`, for the kernels
+    compiled through this module's ``njit`` only; any other numba user keeps numba's locators."""
 
     def get_source_stamp(self):
         return source_stamp(self._py_file)
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        try:
-            Path(py_file).resolve().relative_to(_PKG.parent)
-        except (ValueError, OSError):
+        if not getattr(py_func, _MARK, False):
             return None
         return super().from_function(py_func, py_file)
 
@@ -73,6 +74,9 @@ caching.CacheImpl._locator_classes[:0] = [_UserProvided, _InTree, _UserWide]
 def njit(fn=None, **kw):
     kw.setdefault("cache", True)
     kw.setdefault("fastmath", False)
-    if fn is None:
-        return lambda f: numba.njit(**kw)(f)
-    return numba.njit(**kw)(fn)
+
+    def compile_(f):
+        setattr(f, _MARK, True)
+        return numba.njit(**kw)(f)
+
+    return compile_ if fn is None else compile_(fn)

@@ -34,3 +34,16 @@ def test_a_changed_callee_in_another_file_is_recompiled_not_loaded_stale(tmp_pat
     assert _run(tmp_path) == "1"  # loaded from the cache
     (pkg / "callee.py").write_text(CALLEE.format(2))  # only the callee's file changes
     assert _run(tmp_path) == "2"
+
+
+def test_only_the_project_s_kernels_get_the_project_s_cache_key():
+    import numba
+
+    from estimator.kinematics import fk
+
+    @numba.njit(cache=True)
+    def someone_elses() -> int:  # another numba user in the same process
+        return 1
+
+    assert type(fk._cache._impl._locator).__name__ == "_InTree"
+    assert type(someone_elses._cache._impl._locator) is numba.core.caching.InTreeCacheLocator
