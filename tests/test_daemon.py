@@ -105,7 +105,10 @@ def test_stale_encoder_data_zeroes_the_brakes_says_why_and_resumes(bus_pair) -> 
     dev, host = bus_pair
     stale = 0.03
     gap = (0.4, 1.0)  # s of device time with no ENCODER frames
-    cfg = parse_config({"scene": {"type": "viscous", "b": 20.0},
+    # jkf, not the default auto: the fake handle ignores the brakes, so auto (rightly) doubts the
+    # joints' directions now and then and releases them (about 40 % of the commands before the gap in
+    # some runs), which would make "was it braking?" a question about auto, not about the watchdog
+    cfg = parse_config({"scene": {"type": "viscous", "b": 20.0}, "observer": {"kind": "jkf"},
                         "velocity": {"filter": "difference"},
                         "loop": {"stale_limit": stale, "status_every": 0.0}})
     lines: list[str] = []
