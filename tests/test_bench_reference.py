@@ -50,3 +50,24 @@ def test_every_bench_json_gets_the_reference_and_a_markdown_table(tmp_path, caps
 def test_a_bench_table_says_the_steal_of_its_run():
     text = markdown_of("test_bench_reference:fake", {"steal_pct": 0.03}, ["bench", "fake"])
     assert "steal 0.03" in text.splitlines()[0]
+
+
+def own_steal(args) -> dict:  # a bench that times its own stretch and says its steal
+    return {"steal_pct": {"cpu0": 7.0}}
+
+
+def test_every_bench_json_says_the_steal_over_the_bench(tmp_path, monkeypatch):
+    from tools.bench import cpu_census
+
+    # /proc/stat's counters before and after the bench: 400 ticks pass on cpu0, 3 of them stolen
+    ticks = iter([{"cpu0": [100, 0, 50, 800, 0, 0, 0, 10]}, {"cpu0": [300, 0, 100, 947, 0, 0, 0, 13]}])
+    monkeypatch.setattr(cpu_census, "cpu_ticks", lambda: next(ticks))
+    js = tmp_path / "b.json"
+    args = argparse.Namespace(bench_spec="test_bench_reference:fake", json=str(js), markdown=None,
+                              argv=["bench", "fake"])
+    assert bench_run(args) == 0
+    assert json.loads(js.read_text())["steal_pct"] == {"cpu0": 0.75}  # 3 / 400
+    ticks = iter([{"cpu0": [0] * 8}, {"cpu0": [1] * 8}])
+    args.bench_spec = "test_bench_reference:own_steal"
+    assert bench_run(args) == 0
+    assert json.loads(js.read_text())["steal_pct"] == {"cpu0": 7.0}

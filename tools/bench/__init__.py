@@ -6,7 +6,9 @@ Each benchmark is a function ``run(args) -> dict`` registered in ``BENCHES`` as
 ``markdown_<function>(result) -> str`` (otherwise ``--markdown`` lists every number of the JSON).
 Numbers are medians / p99 of one run on this machine: compare ratios measured in one run, not
 absolute values across machines. Every JSON also carries ``machine_ref_us`` and ``stages_us``
-(:mod:`tools.bench.reference`): the machine's speed in that run, and one host cycle stage by stage.
+(:mod:`tools.bench.reference`): the machine's speed in that run, and one host cycle stage by stage,
+and ``steal_pct``: each CPU's share of the bench's time the hypervisor took (``/proc/stat``; None
+where there is no such file), to judge a timing by.
 """
 
 from __future__ import annotations
@@ -94,12 +96,16 @@ def run(args) -> int:
         except MarkdownTargetError as err:
             print(f"haptics bench: error: {err}", file=sys.stderr)
             return 2
+    from tools.bench import cpu_census
     from tools.bench.reference import machine_ref_us, stages_us
 
     fn, _ = _resolve(args.bench_spec)
     ref = machine_ref_us()  # before the bench, in the same run: a day's machine speed
+    ticks0 = cpu_census.cpu_ticks()
     result = fn(args)
     if isinstance(result, dict):
+        # a bench that times its own stretch (loop, app) keeps its own figure
+        result.setdefault("steal_pct", cpu_census.steal_pct(ticks0, cpu_census.cpu_ticks()))
         result.setdefault("machine_ref_us", ref)
         result.setdefault("stages_us", stages_us())
     text = json.dumps(result, indent=2)
