@@ -127,6 +127,26 @@ def _inv3(A):
 
 
 @njit
+def _mv3(A, v):
+    """A v for a 3×3 A and a 3-vector, written out: numba's ``@`` calls BLAS, whose call costs
+    ~0.4 µs against ~0.05 µs of arithmetic at this size."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2]
+    return out
+
+
+@njit
+def _mm3(A, B):
+    """A B for 3×3 arrays, written out (as ``_mv3``)."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return out
+
+
+@njit
 def _quad3(C, v) -> float:
     """vᵀ C⁻¹ v for a 3×3 C, without array temporaries."""
     w = (v[0], v[1], v[2])
@@ -206,7 +226,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
     L = age.shape[0]
     Mi = np.array(mat3.inv(M)).reshape(3, 3)
     B = np.array(Jinv).reshape(3, 3).T.copy() if task else np.eye(3)
-    tau_u = B @ z[6:9]  # the user's joint torque from the force state
+    tau_u = _mv3(B, z[6:9])  # the user's joint torque from the force state
     f = np.empty(3)
     var_b = np.zeros(3)
     for i in range(3):
@@ -214,8 +234,8 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
         if brakes:  # tau_a holds magnitudes u: the torque −u·sign(θ̇) under this filter's belief
             tb, var_b[i] = brake_torque_belief(tau_a[i], z[3 + i], P[3 + i, 3 + i])
         f[i] = tb + tau_u[i] - Cqd[i] - G[i]
-    a = Mi @ f
-    MB = Mi @ B
+    a = _mv3(Mi, f)
+    MB = _mm3(Mi, B)
     zp = z.copy()
     for i in range(3):
         zp[i] = z[i] + dt * z[3 + i] + 0.5 * dt * dt * a[i]
@@ -274,7 +294,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             break
         if age2[s] > oldest:
             slot, oldest = s, age2[s]
-    Sir = Si @ r
+    Sir = _mv3(Si, r)
     rho = np.empty((3, 3))
     SiR = np.empty((3, 3))
     best, best_s = 0.0, -1
@@ -345,7 +365,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
         zn, Pn = _correct(zn, Pn, Phi2, J2, b2, C2, best_s)
         age2[:] = -1
         jumped = True
-    tau = B @ zn[6:9]
+    tau = _mv3(B, zn[6:9])
     # log N(r; 0, S) of this sample's innovation (before any correction) and the largest GLR
     # statistic (2 log of the likelihood ratio of a change): the mode likelihood of an
     # interacting-multiple-model bank (estimator.imm)
