@@ -31,7 +31,7 @@ from . import mat3
 from ._jit import njit
 from .dynamics import joint_terms
 from .force_approx import STILL_EPS, force_approx_kernel, surface_weight_kernel
-from .imm import _force_std, _imm_kernel
+from .imm import META_COLS, _force_std, _imm_kernel
 from .kinematics import OK, fk, singularity
 from .params import HOME
 from .step_types import Command, Telemetry
@@ -54,7 +54,7 @@ SCENE_NONE, SCENE_GIVEN, SCENE_WALL, SCENE_SPHERE, SCENE_VISCOUS = 0, 1, 2, 3, 4
 # the int table: state size, IMM buffer offset, r, L, controller?, user force from the sensor?,
 # brake map?, scene code, guard window, force std?, the IMM's four flags, then where the float
 # table holds the model's and the geometry's tuples, the IMM's float table and its Q (offset,
-# length), and from I_META on the IMM's int table (r × 11)
+# length), and from I_META on the IMM's int table (r × META_COLS)
 (I_NS, I_BUF, I_R, I_L, I_CTRL, I_SENSOR, I_MAP, I_SCENE, I_WIN, I_STD, I_FL, I_PO, I_GO, I_IPO,
  I_IPN, I_QO, I_QN, I_META) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17, 18, 19, 20
 # the float table: dt, tmax, eps, acc_eps, map's t_max and k, std scale, brake sigma, then the
@@ -254,7 +254,7 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
     ipar = fp[it[I_IPO]:it[I_IPO] + it[I_IPN]]
     Q = fp[it[I_QO]:it[I_QO] + it[I_QN]]
     flags = (it[I_FL], it[I_FL + 1], it[I_FL + 2], it[I_FL + 3])
-    meta = it[I_META:I_META + 11 * it[I_R]].reshape((it[I_R], 11))
+    meta = it[I_META:I_META + META_COLS * it[I_R]].reshape((it[I_R], META_COLS))
     ns = it[I_NS]
     b0 = it[I_BUF]
     r = it[I_R]
@@ -574,7 +574,8 @@ class CompiledCycle:
             self.single, self.brake_input = False, "signed"
             r, L = obs_par[0], obs_par[1]  # the observer's and the velocity filter's codes
             self.b0 = self.ns = NS_VEL
-            parts, flags, meta, std = (self.P, self.G, obs_par[2], ()), (0, 0, 0, 0), np.zeros((0, 11)), False
+            parts, flags, std = (self.P, self.G, obs_par[2], ()), (0, 0, 0, 0), False
+            meta = np.zeros((0, META_COLS))
         offs = []
         for part in parts:
             offs += [len(fp), len(part)]
@@ -583,7 +584,7 @@ class CompiledCycle:
         head = [self.ns, self.b0, r, L, int(ctrl is not None), int(step.user_force == "sensor"),
                 int(bm is not None), code, window, int(std), *flags,
                 offs[0], offs[2], offs[4], offs[5], offs[6], offs[7]]
-        assert len(head) == I_META and meta.shape[1] == 11
+        assert len(head) == I_META and meta.shape[1] == META_COLS
         self.it = np.array(head + np.asarray(meta, dtype=np.int64).ravel().tolist(), dtype=np.int64)
         self.needs_force = bool(self.it[I_SENSOR]) and self.guarded
         self.Command, self.Telemetry = Command, Telemetry
@@ -746,13 +747,13 @@ class CompiledCycle:
                          tuple(x != 0.0 for x in v[HPRE:HPRE + 3]), v[BYB] != 0.0,
                          tuple(x != 0.0 for x in v[IREL + 1:IREL + 4]) if rel else None)
         if self.single:
-            from .imm import _B, _C, _END, _JM, _P, _PHI, _Z
+            from .imm import _B, _C, _D, _END, _P, _Z
 
             m, o = imm.modes[0], imm._meta[0]
             n = m.n
-            inner = JumpKFState(ib[o[_Z]:o[_P]], ib[o[_P]:o[_PHI]].reshape(n, n),
-                                ib[o[_PHI]:o[_JM]].reshape(L, n, 3), ib[o[_JM]:o[_B]].reshape(L, n, 3),
-                                ib[o[_B]:o[_C]].reshape(L, 3), ib[o[_C]:o[_END]].reshape(L, 3, 3), age[0],
+            inner = JumpKFState(ib[o[_Z]:o[_P]], ib[o[_P]:o[_D]].reshape(n, n),
+                                ib[o[_D]:o[_B]].reshape(L, n, 3), ib[o[_B]:o[_C]].reshape(L, 3),
+                                ib[o[_C]:o[_END]].reshape(L, 3, 3), age[0],
                                 int(imm.jumps(inner)[0]))
         if not self.guarded:
             return inner

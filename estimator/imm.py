@@ -133,9 +133,10 @@ class IMMState(NamedTuple):
     doubt: tuple[bool, bool, bool] | None  # joints to release, None: none asked
 
 
-# per-mode columns of the kernel's int table: offsets into the flat buffer (z, P, Phi, J, b, C, end),
+# per-mode columns of the kernel's int table: offsets into the flat buffer (z, P, D, b, C, end),
 # then the mode's order, task-space flag, brake flag and the offset of its Q in the Q buffer
-_Z, _P, _PHI, _JM, _B, _C, _END, _ORDER, _TASK, _BRAKES, _QOFF = range(11)
+_Z, _P, _D, _B, _C, _END, _ORDER, _TASK, _BRAKES, _QOFF = range(10)
+META_COLS = 10
 # the kernel's float table: temper, floor, gate, c_d, STILL_EPS, GLR credit and its cap, then
 # thresholds (r), Π (r·r), R (9)
 _F0 = 7
@@ -267,20 +268,18 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
         else:
             x0 = buf[mj[_Z]:mj[_Z] + nj].copy()
             P0 = buf[mj[_P]:mj[_P] + nj * nj].reshape((nj, nj)).copy()
-        Phi = buf[mj[_PHI]:mj[_PHI] + L * nj * 3].reshape((L, nj, 3))
-        Jm = buf[mj[_JM]:mj[_JM] + L * nj * 3].reshape((L, nj, 3))
+        Dm = buf[mj[_D]:mj[_D] + L * nj * 3].reshape((L, nj, 3))
         bb = buf[mj[_B]:mj[_B] + L * 3].reshape((L, 3))
         Cm = buf[mj[_C]:mj[_C] + L * 9].reshape((L, 3, 3))
         Q = Qbuf[mj[_QOFF]:mj[_QOFF] + nj * nj].reshape((nj, nj))
         brk = mj[_BRAKES] != 0
         # 2. mode-matched filtering: the rule's own step (and GLR) from the mixed prior
-        zn, Pn, Phi2, J2, b2, C2, ag, jumped, tj_, lj, glr, rj, Sj = _kernel(
-            x0, P0, Phi, Jm, bb, Cm, age[j], y, M, Jinv, tj, Cqd, G, u if brk else signed, cd, dt,
+        zn, Pn, D2, b2, C2, ag, jumped, tj_, lj, glr, rj, Sj = _kernel(
+            x0, P0, Dm, bb, Cm, age[j], y, M, Jinv, tj, Cqd, G, u if brk else signed, cd, dt,
             Q, R, fpar[_F0 + j], brk)
         out[mj[_Z]:mj[_Z] + nj] = zn
         out[mj[_P]:mj[_P] + nj * nj] = Pn.reshape(-1)
-        out[mj[_PHI]:mj[_PHI] + L * nj * 3] = Phi2.reshape(-1)
-        out[mj[_JM]:mj[_JM] + L * nj * 3] = J2.reshape(-1)
+        out[mj[_D]:mj[_D] + L * nj * 3] = D2.reshape(-1)
         out[mj[_B]:mj[_B] + L * 3] = b2.reshape(-1)
         out[mj[_C]:mj[_C] + L * 9] = C2.reshape(-1)
         age2[j] = ag
@@ -433,11 +432,10 @@ class AutoIMM:
         meta, o, q = [], 0, 0
         for m in self.modes:
             n, L = m.n, self.L
-            row = [o, o + n, o + n + n * n]
-            row.append(row[2] + L * n * 3)
-            row.append(row[3] + L * n * 3)
-            row.append(row[4] + L * 3)
-            row.append(row[5] + L * 9)
+            row = [o, o + n, o + n + n * n]  # z, P, D
+            row.append(row[2] + L * n * 3)  # b
+            row.append(row[3] + L * 3)  # C
+            row.append(row[4] + L * 9)  # end
             o = row[-1]
             row += [m.order, int(m.space == "task"), int(m.brakes_in_model), q]
             q += n * n
@@ -467,9 +465,8 @@ class AutoIMM:
             st = m.init(terms)
             o = self._meta[j]
             buf[o[_Z]:o[_P]] = st.z
-            buf[o[_P]:o[_PHI]] = st.P.ravel()
-            buf[o[_PHI]:o[_JM]] = st.Phi.ravel()
-            buf[o[_JM]:o[_B]] = st.J.ravel()
+            buf[o[_P]:o[_D]] = st.P.ravel()
+            buf[o[_D]:o[_B]] = st.D.ravel()
             buf[o[_B]:o[_C]] = st.b.ravel()
             buf[o[_C]:o[_END]] = st.C.ravel()
             ages[j] = st.age
@@ -539,7 +536,7 @@ class AutoIMM:
     def mode_state(self, state: IMMState, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Mode j's posterior (z, P) in its own coordinates."""
         o, n = self._meta[j], self.modes[j].n
-        return state.buf[o[_Z]:o[_P]].copy(), state.buf[o[_P]:o[_PHI]].reshape(n, n).copy()
+        return state.buf[o[_Z]:o[_P]].copy(), state.buf[o[_P]:o[_D]].reshape(n, n).copy()
 
 
 def auto(c_d: float, bits: int, dt: float = 1e-3) -> AutoIMM:

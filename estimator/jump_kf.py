@@ -12,9 +12,11 @@ last ``window`` samples it propagates the change's signature through the filter,
     J_k = J⁻_k + K_k ρ_k,                b_j += ρ_kᵀ S_k⁻¹ r_k,   C_j += ρ_kᵀ S_k⁻¹ ρ_k,
 
 (r_k, S_k, K_k the innovation, its covariance and the gain; E picks d) and the log-likelihood
-ratio ℓ_j = b_jᵀ C_j⁻¹ b_j. When max_j ℓ_j exceeds the χ²(3) threshold of the false-alarm
+ratio ℓ_j = b_jᵀ C_j⁻¹ b_j. Only the difference D = Φ − J enters (ρ_k = H F_k D_{k−1}), so the
+filter keeps D alone: D_k = (I − K_k H) F_k D_{k−1}, D_{j−1} = E (half the propagation of Φ and J
+apart). When max_j ℓ_j exceeds the χ²(3) threshold of the false-alarm
 probability ``alpha`` per sample, the change is estimated ν̂ = C⁻¹ b, the state corrected with
-everything learnt since j, z += (Φ − J) ν̂, its covariance widened by (Φ − J) C⁻¹ (Φ − J)ᵀ, and
+everything learnt since j, z += D ν̂, its covariance widened by D C⁻¹ Dᵀ, and
 the candidates restarted. So the filter averages as long as the data allow and re-estimates
 from the samples after a change as soon as they show one.
 
@@ -90,8 +92,8 @@ def _mat(A) -> tuple:
 class JumpKFState(NamedTuple):
     z: np.ndarray  # (9,) [θ (rad), θ̇ (rad/s), d (N·m)]
     P: np.ndarray  # (9, 9)
-    Phi: np.ndarray  # (L, 9, 3) change signature on the state, per candidate
-    J: np.ndarray  # (L, 9, 3) the filter's response to it
+    D: np.ndarray  # (L, 9, 3) per candidate, the change's signature on the state less the
+    #: filter's response to it so far (Φ − J, module docstring)
     b: np.ndarray  # (L, 3)
     C: np.ndarray  # (L, 3, 3)
     age: np.ndarray  # (L,) samples since the candidate's change time; −1: unused
@@ -154,10 +156,10 @@ def _quad3(C, v) -> float:
 
 
 @njit
-def _correct(z, P, Phi, Jm, b, C, s):
-    """The GLR correction of candidate ``s``: ν̂ = C⁻¹b, z + (Φ − J) ν̂, P + (Φ − J) C⁻¹ (Φ − J)ᵀ."""
+def _correct(z, P, Dm, b, C, s):
+    """The GLR correction of candidate ``s``: ν̂ = C⁻¹b, z + D ν̂, P + D C⁻¹ Dᵀ."""
     Ci = _inv3(C[s])
-    D = Phi[s] - Jm[s]
+    D = Dm[s]
     return z + D @ (Ci @ b[s]), P + D @ Ci @ D.T
 
 
@@ -221,7 +223,7 @@ def _joseph(Pp, K, S):
 
 
 @njit
-def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
+def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
     Mi = np.array(mat3.inv(M)).reshape(3, 3)
@@ -282,8 +284,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
     Pn = _joseph(Pp, K, S)
     # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step).
     # Explicit loops, no temporaries: L candidates × (n×n×3) products per cycle.
-    Phi2 = np.zeros_like(Phi)
-    J2 = np.zeros_like(Jm)
+    D2 = np.zeros_like(Dm)
     b2 = b.copy()
     C2 = Cm.copy()
     age2 = age.copy()
@@ -299,48 +300,39 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
     SiR = np.empty((3, 3))
     best, best_s = 0.0, -1
     for s in range(L):
+        FD = D2[s]  # F D for now (the new candidate: F E, E picking d)
         if s == slot:
             for i in range(n):
                 for j in range(3):
-                    Phi2[s, i, j] = F[i, 6 + j]
+                    FD[i, j] = F[i, 6 + j]
             b2[s, :] = 0.0
             C2[s, :, :] = 0.0
             age2[s] = 0
         elif age2[s] >= 0:
-            Ps = Phi[s]
-            Js = Jm[s]
-            P2 = Phi2[s]
-            Q2 = J2[s]
+            Ds = Dm[s]
             for i in range(n):
                 p0 = p1 = p2 = 0.0
-                q0 = q1 = q2 = 0.0
                 for c in range(cnt[i]):  # F's non-zeros, in column order
                     m = nz[i, c]
                     f_im = F[i, m]
-                    p0 += f_im * Ps[m, 0]
-                    p1 += f_im * Ps[m, 1]
-                    p2 += f_im * Ps[m, 2]
-                    q0 += f_im * Js[m, 0]
-                    q1 += f_im * Js[m, 1]
-                    q2 += f_im * Js[m, 2]
-                P2[i, 0] = p0
-                P2[i, 1] = p1
-                P2[i, 2] = p2
-                Q2[i, 0] = q0  # J⁻ for now
-                Q2[i, 1] = q1
-                Q2[i, 2] = q2
+                    p0 += f_im * Ds[m, 0]
+                    p1 += f_im * Ds[m, 1]
+                    p2 += f_im * Ds[m, 2]
+                FD[i, 0] = p0
+                FD[i, 1] = p1
+                FD[i, 2] = p2
             age2[s] += 1
         else:
             continue
-        for i in range(3):
+        for i in range(3):  # ρ = H F D
             for j in range(3):
-                rho[i, j] = Phi2[s, i, j] - J2[s, i, j]
-        for i in range(n):
+                rho[i, j] = FD[i, j]
+        for i in range(n):  # D = F D − K ρ
             for j in range(3):
                 acc = 0.0
                 for m in range(3):
                     acc += K[i, m] * rho[m, j]
-                J2[s, i, j] += acc
+                FD[i, j] -= acc
         for i in range(3):
             for j in range(3):
                 acc = 0.0
@@ -362,7 +354,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             best, best_s = ell, s
     jumped = False
     if best > thresh:
-        zn, Pn = _correct(zn, Pn, Phi2, J2, b2, C2, best_s)
+        zn, Pn = _correct(zn, Pn, D2, b2, C2, best_s)
         age2[:] = -1
         jumped = True
     tau = _mv3(B, zn[6:9])
@@ -371,7 +363,7 @@ def _kernel(z, P, Phi, Jm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
     # interacting-multiple-model bank (estimator.imm)
     loglik = -0.5 * (r[0] * Sir[0] + r[1] * Sir[1] + r[2] * Sir[2] + math.log(detS)
                      + 3.0 * math.log(2.0 * math.pi))
-    return (zn, Pn, Phi2, J2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2]), loglik, best,
+    return (zn, Pn, D2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2]), loglik, best,
             (r[0], r[1], r[2]), _t9(S))
 
 
@@ -456,17 +448,17 @@ class JumpKF:
         p_in = 2.0**2 if self.space == "task" else 0.05**2
         P = np.diag([self.R[0, 0]] * 3 + [1.0] * 3 + [p_in] * 3 + [1.0] * (n - 9))
         L = self.window
-        return JumpKFState(z, P, np.zeros((L, n, 3)), np.zeros((L, n, 3)), np.zeros((L, 3)),
+        return JumpKFState(z, P, np.zeros((L, n, 3)), np.zeros((L, 3)),
                            np.zeros((L, 3, 3)), -np.ones(L, dtype=np.int64), 0)
 
     def step(self, state: JumpKFState, terms: JointTerms, tau_a: mat3.Vec3, dt: float
              ) -> tuple[JumpKFState, mat3.Vec3]:
-        z, P, Phi, J, b, C, age, jumped, tau, _, _, _, _ = _kernel(
-            state.z, state.P, state.Phi, state.J, state.b, state.C, state.age,
+        z, P, D, b, C, age, jumped, tau, _, _, _, _ = _kernel(
+            state.z, state.P, state.D, state.b, state.C, state.age,
             _vec(terms.theta), _mat(terms.M), _mat(terms.Jinv), self._task, _vec(terms.Cqd),
             _vec(terms.G), _vec(tau_a), self.c_d, dt, self.Q, self.R, self.threshold,
             self.brakes_in_model)
-        return JumpKFState(z, P, Phi, J, b, C, age, state.jumps + int(jumped)), tau
+        return JumpKFState(z, P, D, b, C, age, state.jumps + int(jumped)), tau
 
     @staticmethod
     def rate(state: JumpKFState) -> mat3.Vec3:

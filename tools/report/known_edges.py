@@ -68,10 +68,10 @@ class KnownEdgeJKF(JumpKF):
             hit = np.flatnonzero(new.age == age)
             if hit.size == 0:
                 continue
-            z, P = _correct(new.z, new.P, new.Phi, new.J, new.b, new.C, int(hit[0]))
+            z, P = _correct(new.z, new.P, new.D, new.b, new.C, int(hit[0]))
             tau = mat3.matTvec(terms.Jinv, (float(z[6]), float(z[7]), float(z[8])))  # J⁻ᵀ F
             if age == self.commit - 1:
-                new = JumpKFState(z, P, new.Phi, new.J, new.b, new.C, -np.ones_like(new.age), new.jumps + 1)
+                new = JumpKFState(z, P, new.D, new.b, new.C, -np.ones_like(new.age), new.jumps + 1)
         return new, tau
 
 
