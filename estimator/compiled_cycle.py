@@ -31,7 +31,7 @@ from . import mat3
 from ._jit import njit
 from .dynamics import joint_terms
 from .force_approx import STILL_EPS, force_approx_kernel, surface_weight_kernel
-from .imm import META_COLS, _force_std, _imm_kernel
+from .imm import META_COLS, _force_std, _imm_kernel_into
 from .kinematics import OK, fk, singularity
 from .params import HOME
 from .step_types import Command, Telemetry
@@ -291,12 +291,12 @@ def cycle(state, t: float, theta: tuple, F_d: tuple, force: tuple, have_force: b
                 fed[3 + i] = 0.0
     buf = state[b0:ns]
     age = state[AGE:AGE + r * L].astype(np.int64).reshape((r, L))
-    bufn, age2, s, rate, cov, held_pre, by_belief, release, doubt = _imm_kernel(
+    # the IMM's own part written by its kernel straight into the new state
+    age2, s, rate, cov, held_pre, by_belief, release, doubt = _imm_kernel_into(
         buf, age, meta, ipar, Q, flags, theta, M, J, Jinv, Cqd, Gv, _v3(fed, 0), _v3(fed, 3), True,
-        qd0, h)
-    for k in range(b0):  # the IMM's own part comes whole from its kernel: not copied twice
+        qd0, h, new[b0:ns])
+    for k in range(b0):
         new[k] = state[k]
-    new[b0:ns] = bufn
     new[AGE:AGE + r * L] = age2.reshape(-1).astype(np.float64)
     tau_hat = s
     if ctrl:

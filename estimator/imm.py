@@ -49,7 +49,7 @@ from . import mat3
 from ._jit import njit
 from .dynamics import JointTerms
 from .force_approx import STILL_EPS
-from .jump_kf import _HOLD_SIGN, RULES, SURE_SIGN, JumpKF, _kernel
+from .jump_kf import _HOLD_SIGN, RULES, SURE_SIGN, JumpKF, _kernel_into
 
 _RULE_CODES = {"gated": 0, "brake": 1, "mixture": 2, "both": 3}
 
@@ -193,6 +193,18 @@ def _doubts(e_mix, e_brake, rule, sure):
 @njit
 def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, expected, have_expected,
                 m_prev, dt):
+    """One IMM cycle (module docstring): the new buffer and ages, then the combined torque, rate,
+    torque covariance (flat), held test, its kind, whether to release and which joints."""
+    out = np.empty(buf.shape[0])
+    return (out,) + _imm_kernel_into(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u,
+                                     expected, have_expected, m_prev, dt, out)
+
+
+@njit
+def _imm_kernel_into(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, expected,
+                     have_expected, m_prev, dt, out):
+    """:func:`_imm_kernel` writing the new buffer into ``out`` (the compiled cycle's state array:
+    no copy of its own); returns the rest of its tuple."""
     r = meta.shape[0]
     L = age.shape[1]
     mix, held_rule, release_rule, common = flags
@@ -200,7 +212,6 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
     credit_cap = fpar[6]
     R = fpar[_F0 + r + r * r:_F0 + r + r * r + 9].reshape((3, 3))
     g0 = meta[r - 1, _END]
-    out = np.empty(buf.shape[0])
     age2 = np.empty_like(age)
     mu = buf[g0:g0 + r]
     B = np.empty((3, 3))  # J⁻ᵀ: task force -> joint torque
@@ -274,15 +285,14 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
         Q = Qbuf[mj[_QOFF]:mj[_QOFF] + nj * nj].reshape((nj, nj))
         brk = mj[_BRAKES] != 0
         # 2. mode-matched filtering: the rule's own step (and GLR) from the mixed prior
-        zn, Pn, D2, b2, C2, ag, jumped, tj_, lj, glr, rj, Sj = _kernel(
+        # the rule's new state straight into this cycle's buffer
+        zn = out[mj[_Z]:mj[_Z] + nj]
+        Pn = out[mj[_P]:mj[_P] + nj * nj].reshape((nj, nj))
+        jumped, tj_, lj, glr, rj, Sj = _kernel_into(
             x0, P0, Dm, bb, Cm, age[j], y, M, Jinv, tj, Cqd, G, u if brk else signed, cd, dt,
-            Q, R, fpar[_F0 + j], brk)
-        out[mj[_Z]:mj[_Z] + nj] = zn
-        out[mj[_P]:mj[_P] + nj * nj] = Pn.reshape(-1)
-        out[mj[_D]:mj[_D] + L * nj * 3] = D2.reshape(-1)
-        out[mj[_B]:mj[_B] + L * 3] = b2.reshape(-1)
-        out[mj[_C]:mj[_C] + L * 9] = C2.reshape(-1)
-        age2[j] = ag
+            Q, R, fpar[_F0 + j], brk, zn, Pn, out[mj[_D]:mj[_D] + L * nj * 3].reshape((L, nj, 3)),
+            out[mj[_B]:mj[_B] + L * 3].reshape((L, 3)), out[mj[_C]:mj[_C] + L * 9].reshape((L, 3, 3)),
+            age2[j])
         out[g0 + r + j] = buf[g0 + r + j] + (1.0 if jumped else 0.0)
         ll[j] = lj
         gcred = 0.0
@@ -373,7 +383,7 @@ def _imm_kernel(buf, age, meta, fpar, Qbuf, flags, y, M, J, Jinv, Cqd, G, u, exp
             h[a] = abs(rate[a]) <= eps
         if release:
             dd[a] = _doubts(E_mix[a], E_all[kb, a], release_rule, SURE_SIGN)
-    return (out, age2, (tau[0], tau[1], tau[2]), (rate[0], rate[1], rate[2]),
+    return (age2, (tau[0], tau[1], tau[2]), (rate[0], rate[1], rate[2]),
             (cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 0], cov[1, 1], cov[1, 2], cov[2, 0], cov[2, 1],
              cov[2, 2]), (h[0], h[1], h[2]), hb, release, (dd[0], dd[1], dd[2]))
 

@@ -203,15 +203,14 @@ def _sandwich(F, P, nz, cnt):
 
 
 @njit
-def _joseph(Pp, K, S):
+def _joseph_into(Pp, K, S, out):
     """(I − K H) Pp (I − K H)ᵀ + K R Kᵀ with H = [I₃ 0] and S = H Pp Hᵀ + R, expanded:
-    Pp − K Pp[:3] − (K Pp[:3])ᵀ + K S Kᵀ — symmetric, no n×n temporaries."""
+    Pp − K Pp[:3] − (K Pp[:3])ᵀ + K S Kᵀ — symmetric, no n×n temporaries; written into ``out``."""
     n = Pp.shape[0]
     KS = np.empty((n, 3))
     for i in range(n):
         for j in range(3):
             KS[i, j] = K[i, 0] * S[0, j] + K[i, 1] * S[1, j] + K[i, 2] * S[2, j]
-    out = np.empty((n, n))
     for i in range(n):
         for j in range(i, n):
             acc = Pp[i, j]
@@ -219,11 +218,37 @@ def _joseph(Pp, K, S):
                 acc += -K[i, m] * Pp[m, j] - Pp[i, m] * K[j, m] + KS[i, m] * K[j, m]
             out[i, j] = acc
             out[j, i] = acc
+
+
+@njit
+def _joseph(Pp, K, S):
+    """:func:`_joseph_into` into a new array."""
+    out = np.empty(Pp.shape)
+    _joseph_into(Pp, K, S, out)
     return out
 
 
 @njit
 def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
+    """One step (module docstring): the new (z, P, D, b, C, age), whether a change was corrected,
+    the user torque, the innovation's log-likelihood, the largest GLR statistic, the innovation
+    and its covariance (flat)."""
+    zn = np.empty(z.shape[0])
+    Pn = np.empty(P.shape)
+    D2 = np.empty(Dm.shape)
+    b2 = np.empty(b.shape)
+    C2 = np.empty(Cm.shape)
+    age2 = np.empty(age.shape, dtype=age.dtype)
+    rest = _kernel_into(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh,
+                        brakes, zn, Pn, D2, b2, C2, age2)
+    return (zn, Pn, D2, b2, C2, age2) + rest
+
+
+@njit
+def _kernel_into(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes,
+                 zn, Pn, D2, b2, C2, age2):
+    """:func:`_kernel` writing the new state into the given arrays (the IMM's flat buffer: no
+    allocation and copy of its own); returns the rest of ``_kernel``'s tuple."""
     n = z.shape[0]  # 9: d a random walk; 12: d, ḋ (ḋ a random walk)
     L = age.shape[0]
     Mi = np.array(mat3.inv(M)).reshape(3, 3)
@@ -278,16 +303,15 @@ def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R,
     r = np.empty(3)
     for i in range(3):
         r[i] = y[i] - zp[i]
-    zn = zp.copy()
-    for i in range(n):
-        zn[i] += K[i, 0] * r[0] + K[i, 1] * r[1] + K[i, 2] * r[2]
-    Pn = _joseph(Pp, K, S)
+    for i in range(n):  # (K r summed first: the rounding of zp + K r)
+        zn[i] = zp[i] + (K[i, 0] * r[0] + K[i, 1] * r[1] + K[i, 2] * r[2])
+    _joseph_into(Pp, K, S, Pn)
     # GLR bank: age the candidates, the oldest slot takes the new change time (j = this step).
     # Explicit loops, no temporaries: L candidates × (n×n×3) products per cycle.
-    D2 = np.zeros_like(Dm)
-    b2 = b.copy()
-    C2 = Cm.copy()
-    age2 = age.copy()
+    D2[...] = 0.0
+    b2[...] = b
+    C2[...] = Cm
+    age2[...] = age
     slot, oldest = 0, -1  # the first unused slot, else the oldest candidate's
     for s in range(L):
         if age2[s] < 0:
@@ -354,7 +378,9 @@ def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R,
             best, best_s = ell, s
     jumped = False
     if best > thresh:
-        zn, Pn = _correct(zn, Pn, D2, b2, C2, best_s)
+        zc, Pc = _correct(zn, Pn, D2, b2, C2, best_s)
+        zn[...] = zc
+        Pn[...] = Pc
         age2[:] = -1
         jumped = True
     tau = _mv3(B, zn[6:9])
@@ -363,7 +389,7 @@ def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R,
     # interacting-multiple-model bank (estimator.imm)
     loglik = -0.5 * (r[0] * Sir[0] + r[1] * Sir[1] + r[2] * Sir[2] + math.log(detS)
                      + 3.0 * math.log(2.0 * math.pi))
-    return (zn, Pn, D2, b2, C2, age2, jumped, (tau[0], tau[1], tau[2]), loglik, best,
+    return (jumped, (tau[0], tau[1], tau[2]), loglik, best,
             (r[0], r[1], r[2]), _t9(S))
 
 
