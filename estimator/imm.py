@@ -136,7 +136,7 @@ class IMMState(NamedTuple):
 # per-mode columns of the kernel's int table: offsets into the flat buffer (z, P, D, b, C, end),
 # then the mode's order, task-space flag, brake flag and the offset of its Q in the Q buffer
 _Z, _P, _D, _B, _C, _END, _ORDER, _TASK, _BRAKES, _QOFF = range(10)
-META_COLS = 10
+META_COLS = _QOFF + 1
 # the kernel's float table: temper, floor, gate, c_d, STILL_EPS, GLR credit and its cap, then
 # thresholds (r), Π (r·r), R (9)
 _F0 = 7

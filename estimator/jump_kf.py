@@ -129,23 +129,10 @@ def _inv3(A):
 
 
 @njit
-def _mv3(A, v):
-    """A v for a 3×3 A and a 3-vector, written out: numba's ``@`` calls BLAS, whose call costs
-    ~0.4 µs against ~0.05 µs of arithmetic at this size."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2]
-    return out
-
-
-@njit
-def _mm3(A, B):
-    """A B for 3×3 arrays, written out (as ``_mv3``)."""
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-    return out
+def _mv3(A, v) -> tuple:
+    """A v for a 3×3 array and a 3-vector, by mat3 on tuples: numba's ``@`` calls BLAS, whose call
+    costs ~0.4 µs against ~0.05 µs of arithmetic at this size."""
+    return mat3.matvec(_t9(A), (v[0], v[1], v[2]))
 
 
 @njit
@@ -221,14 +208,6 @@ def _joseph_into(Pp, K, S, out):
 
 
 @njit
-def _joseph(Pp, K, S):
-    """:func:`_joseph_into` into a new array."""
-    out = np.empty(Pp.shape)
-    _joseph_into(Pp, K, S, out)
-    return out
-
-
-@njit
 def _kernel(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, Q, R, thresh, brakes):
     """One step (module docstring): the new (z, P, D, b, C, age), whether a change was corrected,
     the user torque, the innovation's log-likelihood, the largest GLR statistic, the innovation
@@ -262,7 +241,7 @@ def _kernel_into(z, P, Dm, b, Cm, age, y, M, Jinv, task, Cqd, G, tau_a, cd, dt, 
             tb, var_b[i] = brake_torque_belief(tau_a[i], z[3 + i], P[3 + i, 3 + i])
         f[i] = tb + tau_u[i] - Cqd[i] - G[i]
     a = _mv3(Mi, f)
-    MB = _mm3(Mi, B)
+    MB = np.array(mat3.matmul(_t9(Mi), _t9(B))).reshape(3, 3)  # (as _inv3: no BLAS call)
     zp = z.copy()
     for i in range(3):
         zp[i] = z[i] + dt * z[3 + i] + 0.5 * dt * dt * a[i]

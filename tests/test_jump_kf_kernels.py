@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.jump_kf import _inv3, _joseph, _quad3, _sandwich, _sparse_rows
+from estimator.jump_kf import _inv3, _joseph_into, _quad3, _sandwich, _sparse_rows
 
 
 def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -39,6 +39,7 @@ def test_sandwich_and_joseph_equal_the_dense_products(n: int) -> None:
         IKH = np.eye(n)
         IKH[:, :3] -= K
         dense = IKH @ P @ IKH.T + K @ R @ K.T
-        got = _joseph(P, K, S)
+        got = np.full((n, n), np.nan)  # every entry must be written
+        _joseph_into(P, K, S, got)
         np.testing.assert_allclose(got, dense, rtol=1e-9, atol=1e-12)
         assert np.array_equal(got, got.T)
