@@ -10,17 +10,16 @@ rules as the modes of one IMM filter, in one compiled call). The whole cycle of 
 estimators is the compiled cycle (estimator/compiled_cycle.py); the estimator-only column is the
 estimator's own Python call, which returns its state as arrays (a cost the compiled cycle does not
 pay). The estimator's budget is p99 ≤ 100 µs per cycle (it runs inside the daemon's 1 kHz loop).
-The whole cycles are timed as the daemon's loop runs them (driver.bus.rt): the garbage collector
-off, a gen-0 collection in the slack between cycles.
+The whole cycles are timed as the daemon's loop runs them: under its real-time set-up
+(``driver.bus.rt.apply``: heap frozen, collector off), a gen-0 collection between cycles.
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
 import time
 
-from driver.bus.rt import idle_collect
+from driver.bus import rt
 from estimator.assembly import build_step
 from estimator.control_step import ControlStep, Measurement
 from estimator.params import PAPER
@@ -46,20 +45,17 @@ def _cycle(step: ControlStep, thetas: list, dt: float) -> tuple[list[int], list[
     clock = time.perf_counter_ns
     st = step.initial_state(Measurement(0.0, thetas[0]))
     whole = []
-    # as the daemon's loop runs it (driver.bus.rt): the collector off, a gen-0 collection in the
-    # slack between cycles — not a collection of whatever piled up landing inside a timed step
-    was = gc.isenabled()
-    gc.collect()
-    gc.disable()
+    # as the daemon's loop runs it: its real-time set-up (heap frozen, collector off), a gen-0
+    # collection in the slack between cycles — not one landing inside a timed step
+    hygiene = rt.apply()
     try:
         for k in range(1, len(thetas)):
             t0 = clock()
             st, _, _ = step.step(st, Measurement(k * dt, thetas[k]))
             whole.append(clock() - t0)
-            idle_collect()
+            rt.idle_collect()
     finally:
-        if was:
-            gc.enable()
+        rt.restore(hygiene)
     st = step.initial_state(Measurement(0.0, thetas[0]))
     obs = step.observer
     own = []
