@@ -36,8 +36,9 @@ MODE_GRID = ((0.3, 0.5, 0.7, 0.9), (0.6, 0.8, 1.0, 1.2), (0.6, 0.8, 1.0, 1.2), (
              (0.1, 0.15, 0.2), (0.15, 0.3, 0.6))
 
 
-def record(case: Case) -> dict:
-    """Per valid sample: the error F_in − F̂ and the three variance parts a, b, c (module docstring)."""
+def record(case: Case, per_mode: bool = False) -> dict:
+    """Per valid sample: the error F_in − F̂ and the three variance parts a, b, c (module docstring);
+    with ``per_mode`` also μ and each mode's parts A_j, S_j (``--per-mode``)."""
     kin = Kinematics(scenario_params(case.scenario))
     a, b, c, mu, aj, sj = [], [], [], [], [], []
     prev = [(0.0, 0.0, 0.0)]
@@ -50,6 +51,11 @@ def record(case: Case) -> dict:
         h = np.array(tel.held if tel.held is not None else (False,) * 3, float)
         C = np.array(inner.cov).reshape(3, 3)
         a.append(np.einsum("ij,ik,kj->j", J, C, J))
+        b.append(np.einsum("ij,i,ij->j", J, u2, J))
+        c.append(np.einsum("ij,i,ij->j", J, u2 * h / 3.0, J))
+        prev[0] = state.tau_applied
+        if not per_mode:
+            return
         B = np.linalg.inv(J).T  # J⁻ᵀ: a task-space mode's force state -> joint torque
         tau = np.array(inner.tau)
         A_j, S_j = [], []
@@ -61,16 +67,15 @@ def record(case: Case) -> dict:
         mu.append(obs.probabilities(inner))
         aj.append(A_j)
         sj.append(S_j)
-        b.append(np.einsum("ij,i,ij->j", J, u2, J))
-        c.append(np.einsum("ij,i,ij->j", J, u2 * h / 3.0, J))
-        prev[0] = state.tau_applied
 
     res = run_scenario(case.scenario, "auto", observer=obs, compensated=case.compensated,
                        sensing=case.sensing, record=hook)
     m = valid_mask(res.t, res.F_true)
-    return {"err": np.abs(res.F_true - res.F_hat)[m], "a": np.array(a)[m], "b": np.array(b)[m],
-            "c": np.array(c)[m], "mu": np.array(mu)[m], "aj": np.array(aj)[m], "sj": np.array(sj)[m],
-            "compensated": case.compensated}
+    out = {"err": np.abs(res.F_true - res.F_hat)[m], "a": np.array(a)[m], "b": np.array(b)[m],
+           "c": np.array(c)[m], "compensated": case.compensated}
+    if per_mode:
+        out.update(mu=np.array(mu)[m], aj=np.array(aj)[m], sj=np.array(sj)[m])
+    return out
 
 
 def coverage(r: dict, s: float, k: float) -> float:
@@ -101,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     recs = []
     for case in case_set(a.set):
         try:
-            recs.append((case.name, record(case)))
+            recs.append((case.name, record(case, a.per_mode)))
         except WorkspaceError:
             continue
     cfg = AUTO_CONFIG
