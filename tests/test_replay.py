@@ -29,7 +29,7 @@ from driver.protocol import (
 from estimator.metrics import table3
 from estimator.registry import NAMES
 from tools.buslog.logread import LogError, host_view, read_frames
-from tools.buslog.replay_run import replay
+from tools.buslog.replay_run import _HALF_LSB, replay
 from tools.cli import main
 from tools.cli.daemon import CanRecorder
 from tools.hil.daemon_run import daemon_config
@@ -69,8 +69,13 @@ def test_replay_reproduces_the_daemon_sample_for_sample(tmp_path, sid, observer,
     assert rep.mode == "closed" and rep.step_errors == 0
     rel = np.abs(rep.F_hat[: len(k)] - tel["F_hat"]).max() / np.abs(tel["F_hat"]).max()
     assert rel <= 1e-9
+    # the recomputed commands are the ones on the bus for the daemon's n cycles; a sample after them
+    # may be answered by its shutdown's zero command (when the recorder logged that frame first)
+    ours = view.answered[:n]
+    same = np.all(np.abs(rep.current[:n] - view.answer[:n]) <= _HALF_LSB, axis=1)
+    assert ours.sum() >= n - 1 and np.all(same[ours])
     eq, answered = rep.commands_reproduced
-    assert answered >= n - 1 and eq == answered  # the recomputed commands are the ones on the bus
+    assert answered - eq <= int(view.answered[n:].sum()) <= 1  # the tally: only that one may differ
     # the TRUTH frames (1 mN) are the emulator's own record
     np.testing.assert_allclose(view.F_true[:n], truth["F_user"][:n], atol=6e-4)
     # Table 3 of the replay = Table 3 of the daemon's telemetry against the emulator's truth
